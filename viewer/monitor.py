@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twin.errors import ParameterError, TwinError
-from viewer.scene import GAP_WINDOW_S, ArmView, Gap, GHOST_RGBA, grade_gap, matte_materials
+from viewer.scene import (DISPLAY_TOLERANCE_M, GAP_WINDOW_S, GHOST_RGBA, ArmView, Gap, grade_gap, matte_materials,
+                          simplify_meshes)
 
 from twin.units import RPM_PER_RAD_S
 
@@ -61,9 +62,13 @@ class MonitorConfig:
         port: TCP port; 0 lets the OS choose a free one.
         allow_update: Enables "Send gains" (it still asks for confirmation).
         rate_hz: Rate of plot updates sent to the browser [Hz].
-        scene_rate_hz: Rate of arm pose updates [Hz] (each makes the browser draw 3D
-            frames for 250 ms; with software WebGL that is what limits the page, so poses
-            go at a lower rate than the plots; at most ``rate_hz``).
+        scene_rate_hz: Rate of arm pose updates [Hz] (at most ``rate_hz``). Each makes the
+            browser draw 3D frames for 250 ms, so above 4 Hz the view redraws continuously
+            either way; with software WebGL a 3D frame costs more than a plot update, and
+            the page applies the plots queued behind a pose only at the next 3D frame.
+            12 Hz: the plot rate went up by ~30 % against 20 Hz (bench/bench_monitor.py,
+            5 interleaved pairs under load), and the arm still moves visibly smoothly
+            (axis 4 turns <= 12 degrees between poses at its peak speed).
         pixel_ratio: Resolution of the 3D view relative to CSS pixels [-] (viser's
             ``fixedDpr`` page option, carried in :attr:`Monitor.url`); 0.35 draws an eighth
             of the pixels: blurred edges, a clearly readable arm, and the rate software
@@ -72,6 +77,9 @@ class MonitorConfig:
             x the screen's; sharp on a real GPU).
         environment_map: Light the arm with viser's HDRI environment map (image-based
             lighting: costly per pixel in software WebGL) instead of plain lights.
+        mesh_tolerance_m: Draw the arms with meshes simplified to this tolerance [m]
+            (:func:`viewer.scene.simplify_meshes`; 4 mm: a third of the triangles, no
+            visible change); None: the model's full meshes.
         window_s: Time span shown in the plots [s].
         ghost_offset: Offset of the twin's ghost from the physical arm [m] (0: overlaid).
     """
@@ -80,9 +88,10 @@ class MonitorConfig:
     port: int = 8080
     allow_update: bool = False
     rate_hz: float = 40.0
-    scene_rate_hz: float = 20.0
+    scene_rate_hz: float = 12.0
     pixel_ratio: float | None = 0.35
     environment_map: bool = False
+    mesh_tolerance_m: float | None = DISPLAY_TOLERANCE_M
     window_s: float = 5.0
     ghost_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
@@ -95,6 +104,9 @@ class MonitorConfig:
             raise ParameterError(f"monitor scene_rate_hz {self.scene_rate_hz} is out of range; use 1 .. 240 Hz")
         if self.pixel_ratio is not None and not 0.1 <= self.pixel_ratio <= 4.0:
             raise ParameterError(f"monitor pixel_ratio {self.pixel_ratio} is out of range; use 0.1 .. 4 or None (adaptive)")
+        if self.mesh_tolerance_m is not None and not 1e-4 <= self.mesh_tolerance_m <= 0.05:
+            raise ParameterError(f"monitor mesh_tolerance_m {self.mesh_tolerance_m} is out of range; "
+                                 "use 0.0001 .. 0.05 m or None (the full meshes)")
         if not 0.1 <= self.window_s <= 600.0:
             raise ParameterError(f"monitor window_s {self.window_s} is out of range; use 0.1 .. 600 s")
         if len(self.ghost_offset) != 3:
@@ -604,6 +616,26 @@ def _port_message(host: str, port: int, why: str) -> str:
     )
 
 
+def next_deadline(deadline: float, now: float, period: float) -> float:
+    """The render thread's next wake-up on its fixed schedule [s, monotonic clock].
+
+    Deadlines are ``deadline + period``, so a late wake-up (a loaded machine wakes a
+    sleeping thread milliseconds late) shortens the next wait instead of stretching every
+    period: the mean rate stays ``1 / period``. (Sleeping a full period after each
+    frame's work gave 24.5 frames/s at 40 Hz with the load average near 10 on this
+    2-core machine; bench/bench_monitor.py.) More than one period behind (a stall), the
+    schedule restarts from ``now``: no burst of back-to-back frames, which the browser
+    would only draw as one.
+
+    Args:
+        deadline: The deadline just served [s].
+        now: The clock after the frame's work [s].
+        period: 1 / rate [s].
+    """
+    deadline += period
+    return now if deadline < now - period else deadline
+
+
 class Monitor:
     """The viser monitor for one recording (live or replayed).
 
@@ -638,7 +670,9 @@ class Monitor:
         self._urdf = urdf
         self.server = None
         self.frames_sent = 0
+        self.meshes_simplified = False  # set by start(): False without manifold3d (or mesh_tolerance_m None)
         self.current_time = 0.0
+        self._state: np.ndarray | None = None  # the row drawn last (its poses may follow half a period later)
         self.gap = Gap(float("nan"), float("nan"), "none")
         self.playback: Playback | None = None
         self.job: threading.Thread | None = None
@@ -672,6 +706,8 @@ class Monitor:
             import models
 
             self._urdf = models.load_urdf()
+        if self.config.mesh_tolerance_m is not None:
+            self.meshes_simplified = simplify_meshes(self._urdf, self.config.mesh_tolerance_m)
         if not self.config.environment_map:
             matte_materials(self._urdf)
         check_port_free(self.config.host, self.config.port)
@@ -963,8 +999,18 @@ class Monitor:
         )
 
     def _render_loop(self) -> None:
+        """Plots at rate_hz on a fixed schedule (see :func:`next_deadline`); arm poses at
+        scene_rate_hz, each half a period after the plots of its frame.
+
+        The half-period offset keeps the two apart on the wire. Sent together (viser
+        merges what is queued before its send loop runs, which on a loaded machine it
+        often did: 1 plot update in 4), a plot update waits in the page's queue behind
+        the pose for the next 3D frame and is drawn one frame later, where the next plot
+        update often replaces it unseen. Alone, a plot update is applied on arrival
+        whenever no pose is waiting.
+        """
         period = 1.0 / self.config.rate_hz
-        last = time.monotonic()
+        last = deadline = time.monotonic()
         slow_every = max(1, int(round(self.config.rate_hz / 5.0)))  # gap badge, slider: 5 Hz
         pose_every = max(1, int(round(self.config.rate_hz / min(self.config.scene_rate_hz, self.config.rate_hz))))
         while not self._stop.is_set():
@@ -972,14 +1018,20 @@ class Monitor:
             wall_dt, last = now - last, now
             try:
                 k = self.frames_sent
-                self.render(wall_dt, slow=(k % slow_every == 0), poses=(k % pose_every == 0))
+                self.render(wall_dt, slow=(k % slow_every == 0), poses=False)
+                if k % pose_every == 0 and self._state is not None:
+                    self._stop.wait(max(0.0, deadline + 0.5 * period - time.monotonic()))
+                    self._pose_arms(self._state)
             except Exception as exc:  # keep serving; show what broke
                 if self.server is not None:
                     self.status_md.content = f"_Render error: {type(exc).__name__}: {exc}_"
-            self._stop.wait(max(0.0, period - (time.monotonic() - now)))
+            now = time.monotonic()
+            deadline = next_deadline(deadline, now, period)
+            self._stop.wait(max(0.0, deadline - now))
 
     def render(self, wall_dt: float = 0.0, *, slow: bool = True, poses: bool = True) -> None:
-        """Draw the state at the current time: poses, plots, gap (called by the render thread)."""
+        """Draw the state at the current time: plots, poses (``poses``: at once, after the
+        plots), gap and timeline (``slow``). Called by the render thread."""
         rec = self.recording
         if not len(rec.rows):
             return
@@ -987,7 +1039,7 @@ class Monitor:
             t = self.playback.advance(wall_dt)
         else:
             t = rec.span[1]
-        state = rec.at(t)
+        self._state = state = rec.at(t)
         window = rec.window(t, self.config.window_s)
         # Plots first, flushed as their own message window: the browser applies a window
         # that holds only GUI updates at once, while one with scene updates waits for the

@@ -17,7 +17,10 @@ import threading
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the monitor's options to ``parser``."""
+    """Add the monitor's options to ``parser`` (defaults from :class:`viewer.monitor.MonitorConfig`)."""
+    from viewer.monitor import MonitorConfig  # light: numpy and twin.errors only
+
+    d = MonitorConfig()
     parser.add_argument("--host", default="127.0.0.1",
                         help="interface to bind (default 127.0.0.1: this machine only; 0.0.0.0 for all)")
     parser.add_argument("--port", type=int, default=8080, help="TCP port (default 8080; 0: any free port)")
@@ -27,13 +30,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="data store URL or SQLite path (e.g. sqlite:///servotwin.sqlite): follow its newest run live")
     parser.add_argument("--allow-update", action="store_true",
                         help="enable 'Send gains' to the physical controller (asks for confirmation)")
-    parser.add_argument("--rate", type=float, default=40.0, help="plot update rate [Hz] (default 40)")
-    parser.add_argument("--scene-rate", type=float, default=20.0,
-                        help="arm pose update rate [Hz] (default 20; each pose update is a 3D frame to draw)")
-    parser.add_argument("--window", type=float, default=5.0, help="time span of the plots [s] (default 5)")
-    parser.add_argument("--pixel-ratio", type=float, default=0.35,
-                        help="resolution of the 3D view per CSS pixel (default 0.35: fast in software WebGL; "
+    parser.add_argument("--rate", type=float, default=d.rate_hz, help=f"plot update rate [Hz] (default {d.rate_hz:g})")
+    parser.add_argument("--scene-rate", type=float, default=d.scene_rate_hz,
+                        help=f"arm pose update rate [Hz] (default {d.scene_rate_hz:g}; each pose update is 3D frames to draw)")
+    parser.add_argument("--window", type=float, default=d.window_s, help=f"time span of the plots [s] (default {d.window_s:g})")
+    parser.add_argument("--pixel-ratio", type=float, default=d.pixel_ratio,
+                        help=f"resolution of the 3D view per CSS pixel (default {d.pixel_ratio:g}: fast in software WebGL; "
                              "0: the browser's own, sharp on a GPU)")
+    parser.add_argument("--mesh-tolerance", type=float, default=1000.0 * d.mesh_tolerance_m, metavar="MM",
+                        help=f"draw the arm with meshes simplified to this tolerance [mm] (default {1000.0 * d.mesh_tolerance_m:g}: "
+                             "a third of the triangles, no visible change; 0: the model's full meshes)")
     parser.add_argument("--environment-map", action="store_true",
                         help="light the arm with an HDRI environment map (nicer, slow without a GPU)")
 
@@ -44,13 +50,17 @@ def run(args: argparse.Namespace) -> int:
 
     config = MonitorConfig(host=args.host, port=args.port, allow_update=args.allow_update,
                            rate_hz=args.rate, scene_rate_hz=args.scene_rate, window_s=args.window,
-                           pixel_ratio=args.pixel_ratio or None, environment_map=args.environment_map)
+                           pixel_ratio=args.pixel_ratio or None, environment_map=args.environment_map,
+                           mesh_tolerance_m=args.mesh_tolerance / 1000.0 or None)
     monitor = build_monitor(config, replay=args.replay, db=args.db)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         monitor.start()
         print(f"servotwin monitor: serving {monitor.recording.title} at {monitor.url}", flush=True)
+        if config.mesh_tolerance_m is not None and not monitor.meshes_simplified:
+            print("servotwin monitor: manifold3d is not installed, so the arm is drawn with its full meshes "
+                  "(3D frames cost ~2x in software WebGL); pip install manifold3d", flush=True)
         print("servotwin monitor: press Ctrl-C to stop", flush=True)
         while not stop.wait(0.5):
             pass

@@ -104,6 +104,57 @@ def link_node_names(urdf, root: str) -> dict[str, str]:
 
 MATTE_ROUGHNESS = 0.7
 
+# Display meshes, simplified to this tolerance [m] (see simplify_meshes). Software WebGL
+# (SwiftShader) spends most of a 3D frame on triangles, not pixels: the two arms' 9500
+# triangles took ~3/4 of a frame (bench/bench_monitor.py times each draw call). At 4 mm,
+# 66 % of them go (4742 -> 1614 per arm: the 48-facet cylinders keep ~12-16 facets where
+# they are large) and no surface moves by more than 5.6 mm (measured): one CSS pixel in
+# the monitor's default view (the arm, ~1.9 m, spans ~320 CSS pixels: ~6 mm each) and a
+# third of a pixel of the 3D view as drawn at pixel_ratio 0.35.
+DISPLAY_TOLERANCE_M = 0.004
+
+
+def simplify_meshes(urdf, tolerance_m: float = DISPLAY_TOLERANCE_M) -> bool:
+    """Replace every visual mesh of the URDF by a simplified copy for display (in place).
+
+    Uses manifold3d's edge collapse: the result keeps a subset of the vertices, stays a
+    closed solid, and its surface moves by about ``tolerance_m`` at most (each collapse is
+    bounded by it; successive ones can add up: 1.41 x at most on this arm, measured both
+    ways by sampling the surfaces). Each link keeps its colour. The URDF's kinematics are
+    untouched (only the visual scene's geometry changes).
+
+    Args:
+        urdf: The ``yourdfpy.URDF`` with its visual scene (closed, manifold link meshes).
+        tolerance_m: Tolerance of each edge collapse [m] (> 0).
+
+    Returns:
+        True when simplified; False when manifold3d is not installed (the meshes stay as
+        they are: correct, but a 3D frame costs ~2x in software WebGL).
+
+    Raises:
+        ValueError: ``tolerance_m`` is not positive, or a mesh is not a closed manifold.
+    """
+    import trimesh
+
+    if not tolerance_m > 0.0:
+        raise ValueError(f"simplify_meshes: tolerance_m must be > 0 [m], got {tolerance_m}")
+    try:
+        import manifold3d
+    except ImportError:
+        return False
+    for name, mesh in list(urdf.scene.geometry.items()):
+        solid = manifold3d.Manifold(manifold3d.Mesh(vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
+                                                    tri_verts=np.asarray(mesh.faces, dtype=np.uint32)))  # fmt: skip
+        if solid.is_empty():
+            raise ValueError(f"simplify_meshes: visual mesh {name!r} is not a closed manifold ({solid.status()})")
+        out = solid.simplify(tolerance_m).to_mesh()
+        simple = trimesh.Trimesh(vertices=np.asarray(out.vert_properties, dtype=float)[:, :3],
+                                 faces=np.asarray(out.tri_verts, dtype=np.int64))  # fmt: skip
+        if isinstance(mesh.visual, trimesh.visual.ColorVisuals):
+            simple.visual = trimesh.visual.ColorVisuals(simple, face_colors=np.tile(mesh.visual.main_color, (len(simple.faces), 1)))
+        urdf.scene.geometry[name] = simple
+    return True
+
 
 def matte_materials(urdf) -> None:
     """Give every visual mesh of the URDF a matte, non-metallic material of its own colour (in place).

@@ -80,8 +80,12 @@ def chromium(width: int = 1280, height: int = 800) -> Iterator[object]:
             context.close()
 
 
-def open_page(context, url: str, *, timeout_s: float = 30.0):
+def open_page(context, url: str, *, timeout_s: float = 30.0, init_script: str | None = None):
     """Open ``url`` in a new page that records requests / console; wait for the scene.
+
+    Args:
+        init_script: JavaScript run in the page before any of its own (e.g. to wrap
+            WebGL calls for timing).
 
     Returns:
         (page, record): the playwright page, once the three.js canvas exists and viser
@@ -92,6 +96,8 @@ def open_page(context, url: str, *, timeout_s: float = 30.0):
     page.on("request", lambda request: record.requests.append(request.url))
     page.on("console", lambda message: record.console.append((message.type, message.text)))
     page.on("pageerror", lambda error: record.page_errors.append(f"{error}\n{error.stack}"))
+    if init_script is not None:
+        page.add_init_script(init_script)
     page.goto(url, timeout=timeout_s * 1000)
     page.wait_for_selector("canvas", timeout=timeout_s * 1000)
     page.wait_for_function(

@@ -38,6 +38,7 @@ from viewer.monitor import (
     Recording,
     build_monitor,
     check_port_free,
+    next_deadline,
     recording_from_columns,
 )
 from viewer.scene import GAP_AMBER_BELOW, GAP_GREEN_BELOW, grade_gap
@@ -169,6 +170,26 @@ def test_config_rejects_out_of_range_values():
         MonitorConfig(rate_hz=0.0)
     with pytest.raises(ParameterError, match="pixel_ratio"):
         MonitorConfig(pixel_ratio=0.0)
+    with pytest.raises(ParameterError, match="mesh_tolerance_m"):
+        MonitorConfig(mesh_tolerance_m=0.0)  # 0 is spelled None (full meshes)
+
+
+def test_render_schedule_keeps_its_rate_when_wake_ups_are_late():
+    """Deadlines are k x period: late wake-ups shorten the next wait, they do not add up."""
+    period = 0.025
+    rng = np.random.default_rng(7)
+    deadline = clock = 0.0
+    wakes = []
+    for _ in range(400):
+        clock = max(clock, deadline) + rng.uniform(0.0, 0.8 * period)  # woken late, then the frame's work
+        wakes.append(clock)
+        deadline = next_deadline(deadline, clock, period)
+    # 400 frames in 400 periods plus at most the last lateness (< 1 period): exact schedule,
+    # whereas sleeping a full period after each frame would take ~1.4 x as long here.
+    assert wakes[-1] == pytest.approx(399 * period, abs=period)
+    # A stall of several periods restarts the schedule at once (no burst of catch-up frames).
+    assert next_deadline(0.0, 10 * period, period) == 10 * period
+    assert next_deadline(0.0, 1.5 * period, period) == period  # less than a period behind: keep the schedule
 
 
 def test_arm_meshes_get_matte_materials_of_their_own_colour():
@@ -187,6 +208,34 @@ def test_arm_meshes_get_matte_materials_of_their_own_colour():
         np.testing.assert_array_equal(material.baseColorFactor, colours[name])  # exact: the same uint8 RGBA
         gltf_material = _glb_json(mesh.export(file_type="glb"))["materials"][0]["pbrMetallicRoughness"]
         assert gltf_material["metallicFactor"] == 0.0  # what viser sends to the browser
+
+
+def test_display_meshes_stay_close_to_the_model_with_a_third_of_the_triangles():
+    """simplify_meshes against the model's own meshes (the truth): distances sampled both
+    ways, closed solids, colours kept."""
+    import trimesh
+
+    import models
+    from viewer.scene import DISPLAY_TOLERANCE_M, simplify_meshes
+
+    urdf = models.load_urdf()
+    full = {name: mesh.copy() for name, mesh in urdf.scene.geometry.items()}
+    assert simplify_meshes(urdf, DISPLAY_TOLERANCE_M)
+    n_full = sum(len(m.faces) for m in full.values())
+    n_display = sum(len(m.faces) for m in urdf.scene.geometry.values())
+    assert n_display < 0.4 * n_full  # 4742 -> 1614 triangles for this arm
+    for name, mesh in urdf.scene.geometry.items():
+        truth = full[name]
+        assert mesh.is_watertight
+        np.testing.assert_array_equal(mesh.visual.main_color, truth.visual.main_color)  # the link's uint8 RGBA
+        for a, b in ((mesh, truth), (truth, mesh)):  # each surface's points to the other surface
+            points, _ = trimesh.sample.sample_surface_even(a, 5000, seed=3)
+            distance = trimesh.proximity.closest_point(b, points)[1]
+            # manifold3d bounds each edge collapse by the tolerance; collapses next to each
+            # other can add up (1.41 x measured on this arm): 2 x is the bound we accept.
+            assert distance.max() < 2.0 * DISPLAY_TOLERANCE_M, name
+    with pytest.raises(ValueError, match="tolerance_m"):
+        simplify_meshes(urdf, 0.0)
 
 
 def test_arm_sends_a_pose_only_when_a_joint_moved_visibly():
