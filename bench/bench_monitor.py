@@ -37,7 +37,7 @@ after each frame's work: ``BEFORE``); and with both arms hidden (no 3D frames).
 Targets (issue 7): >= 30 Hz, <= 100 ms. WebGL runs in software (SwiftShader) on a
 shared 2-core machine here: figures are noisy; the load average is printed beside them.
 
-Usage: PYTHONPATH=. python bench/bench_monitor.py [--seconds 10] [--rate 40] [--scene-rate 12] [--pixel-ratio 0.35]
+Usage: PYTHONPATH=. python bench/bench_monitor.py [--seconds 10] [--rate 40] [--scene-rate 12] [--pixel-ratio 0.3]
        [--mesh-tolerance 4] [--no-draw-costs]
 """
 

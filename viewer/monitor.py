@@ -70,11 +70,13 @@ class MonitorConfig:
             5 interleaved pairs under load), and the arm still moves visibly smoothly
             (axis 4 turns <= 12 degrees between poses at its peak speed).
         pixel_ratio: Resolution of the 3D view relative to CSS pixels [-] (viser's
-            ``fixedDpr`` page option, carried in :attr:`Monitor.url`); 0.35 draws an eighth
-            of the pixels: blurred edges, a clearly readable arm, and the rate software
-            WebGL needs to keep the plots going (bench/bench_monitor.py: 0.35 gave the best
-            plot rate; 0.25 no clear further gain). None: viser's adaptive ratio (0.75..1
-            x the screen's; sharp on a real GPU).
+            ``fixedDpr`` page option, carried in :attr:`Monitor.url`); 0.3 draws an
+            eleventh of the pixels: soft edges, a clearly readable arm. In software WebGL
+            every 3D frame's pixels are drawn, resolved (4x MSAA) and read back, and the
+            continuously redrawn view takes the CPU the plots need (bench/bench_monitor.py,
+            3 interleaved pairs at load ~10: 0.3 against 0.35 gave 28.7 vs 25.7 Hz plot
+            updates and 20 vs 15 frames/s that showed new plot data). None: viser's
+            adaptive ratio (0.75..1 x the screen's; sharp on a real GPU).
         environment_map: Light the arm with viser's HDRI environment map (image-based
             lighting: costly per pixel in software WebGL) instead of plain lights.
         mesh_tolerance_m: Draw the arms with meshes simplified to this tolerance [m]
@@ -89,7 +91,7 @@ class MonitorConfig:
     allow_update: bool = False
     rate_hz: float = 40.0
     scene_rate_hz: float = 12.0
-    pixel_ratio: float | None = 0.35
+    pixel_ratio: float | None = 0.3
     environment_map: bool = False
     mesh_tolerance_m: float | None = DISPLAY_TOLERANCE_M
     window_s: float = 5.0

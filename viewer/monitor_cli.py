@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"servotwin monitor: serving {monitor.recording.title} at {monitor.url}", flush=True)
         if config.mesh_tolerance_m is not None and not monitor.meshes_simplified:
             print("servotwin monitor: manifold3d is not installed, so the arm is drawn with its full meshes "
-                  "(3D frames cost ~2x in software WebGL); pip install manifold3d", flush=True)
+                  "(3D frames cost ~1.7x in software WebGL); pip install manifold3d", flush=True)
         print("servotwin monitor: press Ctrl-C to stop", flush=True)
         while not stop.wait(0.5):
             pass

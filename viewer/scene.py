@@ -104,13 +104,14 @@ def link_node_names(urdf, root: str) -> dict[str, str]:
 
 MATTE_ROUGHNESS = 0.7
 
-# Display meshes, simplified to this tolerance [m] (see simplify_meshes). Software WebGL
-# (SwiftShader) spends most of a 3D frame on triangles, not pixels: the two arms' 9500
-# triangles took ~3/4 of a frame (bench/bench_monitor.py times each draw call). At 4 mm,
-# 66 % of them go (4742 -> 1614 per arm: the 48-facet cylinders keep ~12-16 facets where
-# they are large) and no surface moves by more than 5.6 mm (measured): one CSS pixel in
-# the monitor's default view (the arm, ~1.9 m, spans ~320 CSS pixels: ~6 mm each) and a
-# third of a pixel of the 3D view as drawn at pixel_ratio 0.35.
+# Display meshes, simplified to this tolerance [m] (see simplify_meshes). In software
+# WebGL (SwiftShader) a 3D frame costs by its triangles as much as by its pixels: the two
+# arms' 9484 triangles took 24.6 of a frame's 29.7 ms of draw calls (bench/bench_monitor.py
+# times each draw call; load ~8). At 4 mm, 66 % of them go (4742 -> 1614 per arm: the
+# 48-facet cylinders keep ~12-16 facets where they are large; 12.3 of 17.2 ms), and no
+# surface moves by more than 5.6 mm (measured): one CSS pixel in the monitor's default
+# view (the arm, ~1.9 m, spans ~320 CSS pixels: ~6 mm each) and a quarter of a pixel of
+# the 3D view as drawn at pixel_ratio 0.3.
 DISPLAY_TOLERANCE_M = 0.004
 
 
@@ -129,7 +130,7 @@ def simplify_meshes(urdf, tolerance_m: float = DISPLAY_TOLERANCE_M) -> bool:
 
     Returns:
         True when simplified; False when manifold3d is not installed (the meshes stay as
-        they are: correct, but a 3D frame costs ~2x in software WebGL).
+        they are: correct, but a 3D frame costs ~1.7x in software WebGL).
 
     Raises:
         ValueError: ``tolerance_m`` is not positive, or a mesh is not a closed manifold.
