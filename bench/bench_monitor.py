@@ -31,8 +31,9 @@ WebGL draw call of a frame (a 1-pixel readPixels before and after forces SwiftSh
 finish it): the arm meshes' triangles, not pixels, were most of a frame.
 
 Rows: the monitor with its defaults; the monitor as this benchmark found it before the
-display meshes (full meshes, 20 Hz poses, and a render thread that slept a full period
-after each frame's work: ``BEFORE``); and with both arms hidden (no 3D frames).
+display meshes (pixel ratio 0.35, full meshes, poses at 20 Hz sent right after the plots,
+and a render thread that slept a full period after each frame's work: ``BEFORE``); and
+with both arms hidden (no 3D frames).
 
 Targets (issue 7): >= 30 Hz, <= 100 ms. WebGL runs in software (SwiftShader) on a
 shared 2-core machine here: figures are noisy; the load average is printed beside them.
@@ -128,12 +129,13 @@ def measure(page, title: str, seconds: float, origin: float) -> dict:
     }
 
 
-BEFORE = {"mesh_tolerance_m": None, "scene_rate_hz": 20.0}  # with period_after_work_loop: the monitor before H18
+BEFORE = {"pixel_ratio": 0.35, "mesh_tolerance_m": None, "scene_rate_hz": 20.0}  # + period_after_work_loop
 
 
 def period_after_work_loop(self) -> None:
-    """The render loop the monitor had before (for the ``before`` row): it slept one
-    full period after each frame's work, so every late wake-up stretched the period."""
+    """The render loop the monitor had before (for the ``before`` row): poses sent right
+    after the plots, and one full period slept after each frame's work, so every late
+    wake-up stretched the period."""
     period = 1.0 / self.config.rate_hz
     last = time.monotonic()
     slow_every = max(1, int(round(self.config.rate_hz / 5.0)))
@@ -310,14 +312,14 @@ def main() -> None:
         before, before_server_hz = run_monitor(context, args.seconds, args.rate, render_loop=period_after_work_loop, **BEFORE)
         hidden, _ = run_monitor(context, args.seconds, args.rate, hide_arms=True, **config)
         costs = None if args.no_draw_costs else (draw_costs(context, **config), draw_costs(context, **BEFORE))
-    print(f"{'':44s} {'rate [Hz]':>9s} {'p50 [ms]':>9s} {'p95 [ms]':>9s} {'max [ms]':>9s} {'updates':>7s}"
+    print(f"{'':48s} {'rate [Hz]':>9s} {'p50 [ms]':>9s} {'p95 [ms]':>9s} {'max [ms]':>9s} {'updates':>7s}"
           f" {'3D fr/s':>7s} {'drawn':>6s} {'rAF [ms]':>8s} {'long [%]':>8s}")  # fmt: skip
     tol = f"{args.mesh_tolerance:g} mm meshes" if config["mesh_tolerance_m"] else "full meshes"
     rows = (("baseline (bare viser uPlot)", base),
-            (f"monitor ({tol}, poses {args.scene_rate:g} Hz)", mon),
-            ("monitor before (full meshes, 20 Hz, old loop)", before), ("monitor, both arms hidden", hidden))  # fmt: skip
+            (f"monitor (dpr {args.pixel_ratio:g}, {tol}, poses {args.scene_rate:g} Hz)", mon),
+            ("before (dpr 0.35, full meshes, 20 Hz, old loop)", before), ("monitor, both arms hidden", hidden))  # fmt: skip
     for name, f in rows:
-        print(f"{name:44s} {f['rate_hz']:9.1f} {f['p50_ms']:9.1f} {f['p95_ms']:9.1f} {f['max_ms']:9.1f} {f['n']:7d}"
+        print(f"{name:48s} {f['rate_hz']:9.1f} {f['p50_ms']:9.1f} {f['p95_ms']:9.1f} {f['max_ms']:9.1f} {f['n']:7d}"
               f" {f['frames_hz']:7.1f} {f['drawn_hz']:6.1f} {f['raf_ms']:8.1f} {f['long_pct']:8.0f}")  # fmt: skip
     pose_hz = args.rate / max(1, round(args.rate / min(args.scene_rate, args.rate)))  # the render thread's pose_every
     print(f"monitor render thread: {server_hz:.1f} frames/s (before: {before_server_hz:.1f}; target rate {args.rate:g} Hz, "
@@ -326,7 +328,7 @@ def main() -> None:
           f"p50 latency {mon['p50_ms'] / max(base['p50_ms'], 1e-9):.2f}; monitor / before: rate "
           f"{mon['rate_hz'] / max(before['rate_hz'], 1e-9):.2f}, p95 latency {mon['p95_ms'] / max(before['p95_ms'], 1e-9):.2f}")  # fmt: skip
     if costs is not None:
-        for name, c in zip((tol, "full meshes (before)"), costs):
+        for name, c in zip((f"{tol}, dpr {args.pixel_ratio:g}", "full meshes, dpr 0.35 (before)"), costs):
             print(f"3D frame in software WebGL, {name}: {c['frame_ms']:.1f} ms of draw calls (arm + ghost meshes "
                   f"{c['meshes_ms']:.1f} ms for {c['triangles']} triangles, background + floor {c['quads_ms']:.1f} ms; "
                   f"median of {c['frames']} frames)")

@@ -47,6 +47,7 @@ Q_TWIN = slice(COL["q1_twin"], COL["q1_twin"] + JOINTS)
 PLAYBACK_SPEEDS = ("0.1x", "0.25x", "0.5x", "1x", "2x", "5x")
 MAX_PLOT_POINTS = 400
 PLOT_CLOCK_LABEL = "sample time t [s]"  # the hidden series carrying each point's absolute time
+UPSCALE_CSS = "canvas { image-rendering: pixelated; }"  # how the page scales canvases up (see Monitor._build_panels)
 
 
 class PortInUseError(TwinError):
@@ -783,6 +784,12 @@ class Monitor:
         # Docked at the right edge, the panel takes its width from the 3D canvas instead of
         # floating over it: fewer pixels to draw per 3D frame, and no arm hidden behind it.
         gui.main_panel.dock_right()
+        if self.config.pixel_ratio is not None and self.config.pixel_ratio < 1.0:
+            # The low-resolution 3D view is scaled up to its CSS size by the browser's
+            # compositor on every frame; without a GPU that runs on the CPU, and nearest-
+            # neighbour scaling took 3.0 ms per frame against 6.4 ms bilinear (Chromium
+            # trace, viz DrawFrame CPU time): crisp blocks instead of blur, half the cost.
+            self.canvas_css = gui.add_html(f"<style>{UPSCALE_CSS}</style>", order=-1)
         self.source_md = gui.add_markdown(self._source_text(), order=0)
         self.gap_html = gui.add_html(self._gap_badge(), order=1)
         with gui.add_folder("View", order=2):
