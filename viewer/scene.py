@@ -23,6 +23,7 @@ where the measured effort itself is close to zero.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -183,9 +184,7 @@ class ArmView:
 
     Args:
         server: The ``viser.ViserServer``.
-        urdf: ``yourdfpy.URDF`` with meshes. Two views may share one URDF object as long
-            as they are updated from the same thread (``update_cfg`` sets the URDF's
-            configuration, then reads the transforms back immediately).
+        urdf: ``yourdfpy.URDF`` with meshes (two views may share one).
         root: Scene-node name of the root frame, e.g. ``"/arm"``.
         rgba: Colour override (r, g, b, opacity in 0..1) for every mesh, or None to keep
             the URDF's own materials.
@@ -202,7 +201,41 @@ class ArmView:
         self.node_names = link_node_names(urdf, root)
         self.q = np.zeros(len(self.joint_names))
         self._drawn = self.q
-        self._view.update_cfg(self.q)
+        self._joints = self._revolute_joints()
+        self._view.update_cfg(self.q)  # every frame's position and rotation once
+
+    def _revolute_joints(self):
+        """(frame handle, rotation of the joint origin (w, x, y, z), unit axis, index in q)
+        for each actuated joint, or None when one is not a plain revolute joint.
+
+        A revolute joint's frame is its origin rotated about its axis by q, and only the
+        rotation changes: :meth:`_send` sets those 6 quaternions directly instead of
+        ``ViserUrdf.update_cfg`` (the whole tree's forward kinematics and 16 pose
+        setters): 0.6 instead of 3.1 ms of CPU per arm and pose (load average ~5), which
+        was the render thread's largest cost.
+        """
+        from viser import transforms as tf
+
+        frames = dict(zip((j.name for j in self._view._joint_map_values), self._view._joint_frames))
+        joints = {j.name: j for j in self._view._joint_map_values}
+        out = []
+        for k, name in enumerate(self.joint_names):
+            joint = joints.get(name)
+            if joint is None or joint.type not in ("revolute", "continuous") or joint.mimic is not None:
+                return None
+            origin = np.eye(4) if joint.origin is None else np.asarray(joint.origin, dtype=float)
+            axis = np.asarray(joint.axis, dtype=float)
+            out.append((frames[name], tf.SO3.from_matrix(origin[:3, :3]).wxyz, axis / np.linalg.norm(axis), k))
+        return out
+
+    def _send(self, q: np.ndarray) -> None:
+        """Send the pose q [rad] to the browser."""
+        if self._joints is None:
+            self._view.update_cfg(q)
+            return
+        for frame, origin_wxyz, axis, k in self._joints:
+            half = 0.5 * q[k]
+            frame.wxyz = _quat_mul(origin_wxyz, np.array([math.cos(half), *(math.sin(half) * axis)]))
 
     def set_joints(self, q: np.ndarray) -> None:
         """Pose the arm (a hidden arm only remembers the pose; nothing is sent, nor for a
@@ -221,7 +254,7 @@ class ArmView:
         self.q = q
         if self.root_frame.visible:  # a hidden arm is posed when shown again
             self._drawn = q
-            self._view.update_cfg(q)
+            self._send(q)
 
     @property
     def visible(self) -> bool:
@@ -232,5 +265,13 @@ class ArmView:
     def visible(self, value: bool) -> None:
         if value and not np.array_equal(self._drawn, self.q):
             self._drawn = self.q
-            self._view.update_cfg(self.q)
+            self._send(self.q)
         self.root_frame.visible = bool(value)
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of two quaternions (w, x, y, z)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])  # fmt: skip

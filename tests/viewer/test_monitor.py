@@ -249,8 +249,8 @@ def test_arm_sends_a_pose_only_when_a_joint_moved_visibly():
     try:
         arm = ArmView(server, models.load_urdf(), "/arm")
         sent = []
-        update_cfg = arm._view.update_cfg
-        arm._view.update_cfg = lambda q: (sent.append(np.array(q)), update_cfg(q))
+        send = arm._send
+        arm._send = lambda q: (sent.append(np.array(q)), send(q))
         q = np.zeros(len(arm.joint_names))
         arm.set_joints(q + 0.5 * POSE_TOLERANCE_RAD)  # below the tolerance: nothing sent
         arm.set_joints(q)  # unchanged: nothing sent
@@ -259,6 +259,33 @@ def test_arm_sends_a_pose_only_when_a_joint_moved_visibly():
         arm.set_joints(step)  # one joint moved by more: sent
         arm.set_joints(np.full_like(q, np.nan))  # NaN keeps every joint: nothing sent
         assert len(sent) == 1 and np.array_equal(sent[0], step) and np.array_equal(arm.q, step)
+    finally:
+        server.stop()
+
+
+def test_arm_pose_is_the_urdf_forward_kinematics():
+    """ArmView sets each joint frame's rotation itself: it must equal yourdfpy's transform
+    of that joint (origin rotated about the axis by q) for any pose."""
+    import viser
+    from viser import transforms as tf
+
+    import models
+    from viewer.scene import ArmView
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        urdf = models.load_urdf()
+        arm = ArmView(server, urdf, "/arm")
+        assert arm._joints is not None  # every ER20C joint is revolute: the direct path is used
+        joints = {j.name: j for j in urdf.robot.joints}
+        for q in np.random.default_rng(11).uniform(-3.0, 3.0, size=(5, len(arm.joint_names))):
+            arm.set_joints(q)
+            urdf.update_cfg(q)
+            for frame, _, _, k in arm._joints:
+                joint = joints[arm.joint_names[k]]
+                truth = tf.SO3.from_matrix(urdf.get_transform(joint.child, joint.parent)[:3, :3]).wxyz
+                # q and -q are the same rotation; 1e-12: float64 round-off of a product of unit quaternions
+                assert min(np.abs(frame.wxyz - truth).max(), np.abs(frame.wxyz + truth).max()) < 1e-12
     finally:
         server.stop()
 
