@@ -31,9 +31,9 @@ WebGL draw call of a frame (a 1-pixel readPixels before and after forces SwiftSh
 finish it): the arm meshes' triangles, not pixels, were most of a frame.
 
 Rows: the monitor with its defaults; the monitor as this benchmark found it before the
-display meshes (pixel ratio 0.35, full meshes, poses at 20 Hz sent right after the plots,
-and a render thread that slept a full period after each frame's work: ``BEFORE``); and
-with both arms hidden (no 3D frames).
+display meshes (pixel ratio 0.35, full meshes, poses at 20 Hz through ViserUrdf's
+update_cfg sent right after the plots, and a render thread that slept a full period after
+each frame's work: ``BEFORE``); and with both arms hidden (no 3D frames).
 
 Targets (issue 7): >= 30 Hz, <= 100 ms. WebGL runs in software (SwiftShader) on a
 shared 2-core machine here: figures are noisy; the load average is printed beside them.
@@ -160,6 +160,8 @@ def run_monitor(context, seconds: float, rate_hz: float, *, hide_arms: bool = Fa
     if render_loop is not None:
         monitor._render_loop = types.MethodType(render_loop, monitor)
     monitor.start()
+    if render_loop is period_after_work_loop:  # the before row: poses through ViserUrdf.update_cfg, as then
+        monitor.arm._joints = monitor.ghost._joints = None
     if hide_arms:  # what a person gets by unticking both arms: no 3D frames to draw
         monitor.show_arm.value = False
         monitor.show_ghost.value = False

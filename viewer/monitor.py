@@ -624,9 +624,9 @@ def next_deadline(deadline: float, now: float, period: float) -> float:
 
     Deadlines are ``deadline + period``, so a late wake-up (a loaded machine wakes a
     sleeping thread milliseconds late) shortens the next wait instead of stretching every
-    period: the mean rate stays ``1 / period``. (Sleeping a full period after each
-    frame's work gave 24.5 frames/s at 40 Hz with the load average near 10 on this
-    2-core machine; bench/bench_monitor.py.) More than one period behind (a stall), the
+    period: the mean rate stays ``1 / period``. (The loop that slept a full period after
+    each frame's work sent 24.5 frames/s at 40 Hz, measured with the load average near 10
+    on this 2-core machine.) More than one period behind (a stall), the
     schedule restarts from ``now``: no burst of back-to-back frames, which the browser
     would only draw as one.
 
