@@ -29,8 +29,9 @@ Pipeline (``diagnose``):
    - ``flexibility``: the two-mass spring form of ``effect_torque`` (load side integrated
      from the measured motor motion; PSO), load frequency above 3x the speed loop's
      bandwidth (``_two_mass_split``); ``backlash``: the same form below it (a load
-     floating in a play, coupled in the mean) or a reversal-localized dead zone
-     (``_dead_zone_basis``, linear, width scanned), the better on training data;
+     floating in a play, coupled in the mean) or a load in a play with a plastic
+     contact (``_play_basis``, integrated at the log rate; linear in J_load, width
+     scanned and refined), the better on training data;
    - ``delay``: with ``u_q``, ``i_q`` and ``motor.ke``, chosen and judged on the voltage
      equation (``_VoltageDelay``) and replayed in the current loop; otherwise the effort
      channel shifted in time (``delay_signal``: the drive applies the command ``d``
@@ -648,61 +649,152 @@ def _two_mass(ctx: _Context, effect: str) -> _Form:
 
 
 @njit(cache=True)
-def _dead_zone_basis(pos, vel, acc, width, dt, hyst):
-    """Torque per unit load inertia that a play of ``width`` [rad or m] adds to a rigid model.
+def _play_basis(vel, acc, dt, half):
+    """Torque per unit load inertia that a play of half-width ``half`` adds to a rigid model.
 
-    The transmitted torque changes sign with the acceleration; from that instant t0 the
-    load coasts at the motor's speed v0 while the motor crosses the play (relative travel
-    pos - pos(t0) - v0 (t - t0) < width): the rigid model's J_load acc is absent there.
-    At contact the load is brought to the motor's speed by an impulse J_load (v - v0)
-    (a stiff contact: far above the band, one sample here). Sign changes count only past
-    the hysteresis ``hyst`` [rad/s^2] (noise at zero acceleration is not a reversal).
-    Returns the basis b with extra torque = J_load b [per kg m^2].
+    The load (inertia J_load, no friction of its own) sits in a play |theta_m - theta_l|
+    <= half behind the motor, with a stiff, plastic contact. In contact it moves with the
+    motor; the contact opens when the motor accelerates away from the load (contact on
+    the + side and acc < 0, or on the - side and acc > 0), and the load then coasts at
+    the speed it had while the motor moves through the play (relative position d =
+    theta_m - theta_l integrated from the speeds); where d reaches the other side, one
+    impulse J_load (v - v_load) brings the load to the motor's speed and the contact
+    closes there. A rigid model carries J_load acc throughout, so the extra torque is
+    J_load (acc_load - acc): -acc in flight, plus the impulse / dt at the impact sample.
+    The load starts against the side the first sample's acceleration presses it to (a
+    load at rest settles where the torque pushes it). Returns b with extra torque =
+    J_load b [per kg m^2 or kg].
     """
-    n = pos.size
+    n = vel.size
     out = np.zeros(n)
-    side = 0
-    last_zero = 0
-    crossing = False
-    i0 = 0
+    contact = 1 if acc[0] >= 0.0 else -1
+    d = contact * half
+    w_l = vel[0]
     for i in range(n):
-        if i > 0 and (acc[i] >= 0.0) != (acc[i - 1] >= 0.0):
-            last_zero = i
-        s = 1 if acc[i] > hyst else (-1 if acc[i] < -hyst else 0)
-        if s != 0 and s != side:
-            if side != 0:
-                crossing = True
-                i0 = last_zero
-                for j in range(i0, i):  # the window began at the zero crossing
-                    out[j] = -acc[j]
-            side = s
-        if crossing:
-            rel = pos[i] - pos[i0] - vel[i0] * (i - i0) * dt
-            if abs(rel) < width:
-                out[i] = -acc[i]
-            else:
-                out[i] += (vel[i] - vel[i0]) / dt
-                crossing = False
+        if contact != 0:
+            if contact * acc[i] >= 0.0:
+                w_l = vel[i]
+                continue
+            contact = 0  # the motor turns away from the load: it coasts at the speed it had
+        out[i] = -acc[i]
+        d += (vel[i] - w_l) * dt
+        if d > half or d < -half:
+            out[i] += (vel[i] - w_l) / dt
+            contact = 1 if d > half else -1
+            d = contact * half
+            w_l = vel[i]
     return out
 
 
-def _dead_zone_backlash(ctx: _Context, width: float, scanned: int) -> _Form:
-    """Backlash as a dead zone localized at torque reversals (linear in J_load, ``width`` scanned)."""
-    hyst = 0.02 * max(ctx.a_scale, 1e-12)
+PLAY_WIDTHS = 16  # play widths scanned (geometric, 1-100 % of the bound): the fit is sharp in the width
+PLAY_BAND = 2.0  # motion band of the play model [multiples of f_c]: impact times resolved better than at f_c
 
-    def fn(p, pos, vel, acc):
-        b = _dead_zone_basis(np.ascontiguousarray(pos, dtype=float), np.ascontiguousarray(vel, dtype=float),
-                             np.ascontiguousarray(acc, dtype=float), width, ctx.dt, hyst)
-        return np.asarray(p)[:, :1] * b[None, :]
 
-    big = 10 * ctx.J + 1e-12
-    term = _filtered_term("backlash", ("J_load",), (-big,), (big,), fn, ctx, True)
+def _play_motion(ev: _Evaluator, ctx: _Context) -> tuple:
+    """Full-rate motor speed and acceleration the play model is driven by, per log.
+
+    The position (motor side) zero-phase filtered at ``PLAY_BAND`` f_c (below 0.45 fs) at
+    the LOG rate: the impacts fall between the decimated samples, so the play is
+    integrated at the log's sample time. When the held-out part follows the training part
+    in time (a time split), the held-out load starts where the training part left it
+    (the model runs over both); a separate validation log starts settled.
+    Returns ((vel, acc) training, (vel, acc) held-out, dt_log, joined).
+    """
+    tr, he = ev.raw_train, ev.raw_held
+    dt = ctx.dt_log
+    fb = min(PLAY_BAND * ctx.fc, 0.45 / dt)
+    meta = dict(tr.meta or {})
+    ratio = float(meta.get("gear_ratio", 1.0) or 1.0) if (str(meta.get("side", "motor")) == "link"
+                                                           and ctx.channel == "i_q") else 1.0
+
+    def motion(logs):
+        parts = []
+        for lg in logs:
+            if lg.has("pos"):
+                parts.append(ratio * _filled(lg.columns["pos"]))
+            else:
+                v = ratio * _filled(lg.columns["vel"])
+                parts.append(np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt)])
+                             + (parts[-1][-1] if parts else 0.0))
+        p = _zero_phase_rows(np.concatenate(parts), dt, fb)
+        v = np.gradient(p, dt)
+        return v, np.gradient(v, dt)
+
+    joined = abs(float(he.t[0]) - float(tr.t[-1]) - dt) < 0.5 * dt
+    if joined:
+        v, a = motion((tr, he))
+        k = tr.t.size
+        return (v[:k], a[:k]), (v[k:], a[k:]), dt, True
+    return motion((tr,)), motion((he,)), dt, False
+
+
+def _play_backlash(ev: _Evaluator, ctx: _Context, motion: tuple, width: float, scanned: int) -> _Form:
+    """Backlash as a load in a play (``_play_basis``), linear in J_load, ``width`` scanned.
+
+    The basis is computed on the full-rate motion (``_play_motion``), then passed through
+    the channel's own processing (filtered at f_c and decimated like the effort channel,
+    then filtered again by the inverse model), so it is compared with what the filters
+    left of the impacts in the measurement.
+    """
+    (v_tr, a_tr), (v_h, a_h), dt, joined = motion
+    half = 0.5 * width
+    if joined:
+        b = _play_basis(np.concatenate([v_tr, v_h]), np.concatenate([a_tr, a_h]), dt, half)
+        b_tr, b_h = b[:v_tr.size], b[v_tr.size:]
+    else:
+        b_tr, b_h = _play_basis(v_tr, a_tr, dt, half), _play_basis(v_h, a_h, dt, half)
+    scale = max(float(np.max(np.abs(b_tr))), 1e-300)  # unit peak: the channel's plausibility check
+    kt = float(dict(dict(ev.raw_train.meta or {}).get("motor") or {}).get("kt", 1.0)) if ctx.channel == "i_q" else 1.0
+    views = []
+    for raw, b in ((ev.raw_train, b_tr), (ev.raw_held, b_h)):
+        cols = {c: raw.columns[c] for c in ("pos", "vel") if raw.has(c)}
+        cols[ctx.channel] = b / (scale * kt)
+        dec = decimate_log(AxisLog.from_arrays(raw.t, cols, raw.meta), ev.cutoff_hz)[0]
+        fs = filtered_motion(dec, ev.cutoff_hz)
+        views.append((fs.pos, fs.tau * scale))  # torque units per unit J_load
+
+    def torque(p, pos, vel, acc):
+        for pos_k, tau_k in views:
+            if pos_k.shape == pos.shape and np.array_equal(pos_k, pos):
+                return np.asarray(p)[:, :1] * tau_k[None, :]
+        raise DataError("backlash play model: no motion of this log")
+
+    big = 10 * abs(ctx.J) + 1e-12
+    term = TorqueTerm("backlash", ("J_load",), (-big,), (big,), torque, True)
 
     def physical(P):
         return {"width": width, "J_load": P["backlash.J_load"]}
 
     return _Form("backlash", (term,), k=2, scanned=scanned, physical=physical,
                  amplitude=("backlash.J_load",), nonneg=("backlash.J_load",), scan_value={"width": width})
+
+
+def _play_scan(ev: _Evaluator, ctx: _Context, selected: list[_Form], grid: np.ndarray) -> tuple[_Form, _Scored]:
+    """The play width by TRAINING residual: the grid, then a bounded refinement between the
+    best point's neighbours (the fit is sharp in the width: 0.8x the true play removed half
+    of what the true one did on benchmark logs). The Bonferroni factor counts every width tried."""
+    motion = _play_motion(ev, ctx)
+    best_f, best = _scan(ev, selected, [_play_backlash(ev, ctx, motion, float(w), grid.size) for w in grid])
+    k = int(np.argmin(np.abs(grid - best_f.scan_value["width"])))
+    lo, hi = math.log(grid[max(k - 1, 0)]), math.log(grid[min(k + 1, grid.size - 1)])
+    tried = {}
+
+    def rss(x: float) -> float:
+        f = _play_backlash(ev, ctx, motion, math.exp(x), grid.size)
+        try:
+            sc = ev.evaluate(selected + [f])
+        except (DataError, ParameterError):
+            return math.inf
+        tried[x] = (f, sc)
+        return sc.rss_train
+
+    optimize.minimize_scalar(rss, bounds=(lo, hi), method="bounded", options={"xatol": 0.01, "maxiter": 8})
+    n = grid.size + len(tried)
+    if tried:
+        x = min(tried, key=lambda q: tried[q][1].rss_train)
+        if tried[x][1].rss_train < best.rss_train:
+            best_f, best = tried[x]
+    return replace(best_f, scanned=n), best
 
 
 def _delay_form(ctx: _Context, d: float, scanned: int) -> _Form:
@@ -1185,8 +1277,7 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
         span = max(ctx.pos_hi - ctx.pos_lo, 1e-12)
         w_hi = min(0.05 * span, 0.5 if ctx.joint_type == "revolute" else 0.01 * span)
-        grid = np.geomspace(w_hi / 100, w_hi, 14)
-        dz, sc_dz = _scan(ev, selected, [_dead_zone_backlash(ctx, float(w), grid.size) for w in grid])
+        dz, sc_dz = _play_scan(ev, ctx, selected, np.geomspace(w_hi / 100, w_hi, PLAY_WIDTHS))
         fl = _two_mass(ctx, "backlash")
         sc_fl = ev.evaluate(selected + [fl])
         # the better on TRAINING data (held-out is not used to choose)

@@ -240,28 +240,48 @@ def test_reduced_gap_benchmark_one_log_per_effect():
         assert res["per_effect"][lab]["top1"] == 1.0
 
 
-def test_dead_zone_backlash_window_and_impulse_match_constant_acceleration_reversal():
-    from tuning.diagnose import _dead_zone_basis
-    # Motor at +a then -a (a torque reversal at t0 = 0.5 s); the load coasts at v0 from t0
-    # while the motor crosses the play: relative travel a (t - t0)^2 / 2 reaches the width
-    # after tau = sqrt(2 width / a) (closed form).
+def test_play_basis_flight_and_impact_match_constant_acceleration_reversal():
+    from tuning.diagnose import _play_basis
+    # Motor at +a then -a (a torque reversal at t0 = 0.5 s): the load, pressed against the
+    # + side by the first sample's acceleration, coasts at v0 from t0 while the motor
+    # crosses the play: relative travel a (t - t0)^2 / 2 reaches the width after
+    # tau = sqrt(2 width / a) (closed form).
     dt, a, width = 1e-4, 200.0, 0.05
     t = np.arange(10000) * dt
     acc = np.where(t < 0.5, a, -a)
     vel = np.cumsum(acc) * dt
-    pos = np.cumsum(vel) * dt
-    b = _dead_zone_basis(pos, vel, acc, width, dt, 0.02 * a)
-    inside = np.flatnonzero(b == a)  # -acc in the window
+    b = _play_basis(vel, acc, dt, 0.5 * width)
+    inside = np.flatnonzero(b == a)  # -acc in flight
     tau = math.sqrt(2 * width / a)
-    # window start at the sign change, length tau within 2 samples (discrete integration)
+    # flight from the first decelerating sample, length tau within 2 samples (Euler sums)
     assert inside[0] == 5000
     assert abs(inside.size * dt - tau) < 2 * dt
     # at contact one impulse brings the load to the motor's speed: it returns exactly the
-    # momentum the window took out (area 0 to rounding), so the band sees a time shift
+    # momentum the flight took out (area 0 to rounding), and the contact then holds
     assert abs(np.sum(b) * dt) < 1e-9 * a
     assert np.count_nonzero(b) == inside.size + 1
-    # no reversal, no term
-    assert not np.any(_dead_zone_basis(pos[:4000], vel[:4000], acc[:4000], width, dt, 0.02 * a))
+    # no reversal, no term; a start against the - side (first acceleration negative) too
+    assert not np.any(_play_basis(vel[:4000], acc[:4000], dt, 0.5 * width))
+    assert not np.any(_play_basis(-vel[:4000], -acc[:4000], dt, 0.5 * width))
+
+
+@pytest.mark.slow
+def test_backlash_play_width_and_load_inertia_on_a_benchmark_log():
+    from bench.gap_benchmark import make_log
+    # the third log of generator seed 11 (2 kHz): play 0.1186 rad, J_load 1.98e-4 kg m^2.
+    # Before the play form (dead zone from each reversal + the two-mass form below the
+    # split) backlash scored -27 % held-out (missed); the play form integrated at the log
+    # rate finds it (measured 71-79 % held-out, width 1.00-1.04x, J_load 0.92-0.95x).
+    rng = np.random.default_rng(11)
+    log = [make_log("backlash", rng) for _ in range(3)][-1]
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("backlash", "flexibility"))
+    assert d.selected[:1] == ["backlash"]
+    bl = next(c for c in d.candidates if c.effect == "backlash")
+    assert bl.reduction >= 0.5  # well above the 20 % rule (measured 71-79 %)
+    # physical parameters within 15 %: the width grid is refined to 1 % and J_load is linear,
+    # the rest is encoder quantization, current noise and the impacts' sub-sample timing
+    assert bl.params["width"] == pytest.approx(0.11858, rel=0.15)
+    assert bl.params["J_load"] == pytest.approx(1.977e-4, rel=0.15)
 
 
 def test_two_mass_split_is_three_times_the_speed_loop_bandwidth():
