@@ -15,7 +15,10 @@
    time and measured ITAE of the +400 rpm motor-speed steps), the matched parameters
    before / after the payload change with their 95 % intervals, the event timeline;
    ``--json OUT`` writes the same (format ``demo/1``, documented in :func:`demo_json`);
-   the physical run of axis 4 as ``OUT/demo_axis4.csv`` + ``.json`` (axis-log/1).
+   the physical run of axis 4 as ``OUT/demo_axis4.csv`` + ``.json`` (axis-log/1), and the
+   gap diagnosis of that log on its stationary stretch before the payload change
+   (:func:`diagnose_stationary`: what the twin still lacks; the whole log would mix two
+   plants, which the diagnosis reports as a plant change instead of blaming an effect).
    ``--monitor`` starts the browser monitor (``servotwin monitor --db URL``, its own
    process) on the demo's store and keeps it open after the demo until Ctrl-C.
 
@@ -160,8 +163,11 @@ def run(args: argparse.Namespace) -> int:
 
     stem = write_physical_log(store, loop.s.run_id, out)
     doc = demo_json(loop, store, url=url, wall_s=wall, payload_at=payload_at, axis_log=str(stem))
+    say(f"demo: gap diagnosis of the stand-in's axis-4 log, t < {payload_at:g} s (before the payload change)")
+    diag, diag_lines = diagnose_stationary(stem, payload_at, args.seed)
+    doc["diagnosis"] = diag
     print()
-    for line in report_lines(doc):
+    for line in report_lines(doc) + [""] + diag_lines:
         print(line)
     print(f"\naxis-4 log: {stem}.csv + {stem}.json")
     if args.json is not None:
@@ -172,6 +178,29 @@ def run(args: argparse.Namespace) -> int:
     if monitor is not None:
         _serve_until_interrupt(monitor)
     return 0 if ok else 1
+
+
+def diagnose_stationary(stem: Path, payload_at: float, seed: int) -> tuple[dict, list[str]]:
+    """Gap diagnosis (:func:`tuning.diagnose.diagnose`) of the stand-in's axis-4 log on the
+    stretch before the payload change, t < ``payload_at`` [s]: one plant (the same arm and
+    load; the speed-loop gain updates do not change the plant, and the channel is the
+    logged current reference through the unchanged current loop). Over the whole log the
+    payload change at ``payload_at`` falls between the training part and the held-out part,
+    which the diagnosis refuses to blame on an effect (its stationarity check).
+    Returns (the ``gap-diagnosis/1`` dict plus ``stretch_s``, the printed lines).
+    """
+    import numpy as np
+
+    from tuning.diagnose import diagnose, format_summary
+    from twin.axislog import read_axis_log
+
+    log = read_axis_log(Path(f"{stem}.csv")).slice_time(None, payload_at)
+    d = diagnose(log, None, rng=np.random.default_rng(seed))
+    doc = d.to_dict()
+    doc["stretch_s"] = [float(log.t[0]), float(log.t[-1])]
+    lines = [f"Gap diagnosis of the stand-in's axis-4 log, stationary stretch t = {log.t[0]:g}-{log.t[-1]:.4g} s "
+             f"(before the payload change)"] + format_summary(d, 100).splitlines()[1:]
+    return doc, lines
 
 
 def _all_done(loop) -> bool:
@@ -202,7 +231,9 @@ def demo_json(loop, store, *, url: str, wall_s: float, payload_at: float, axis_l
     wall_s, gap_before, gap_after}]}; ``tuning``
     [{cycle, kind, gains, itae, itae_running, history, wall_s, ...}]; ``cycles`` [{cycle,
     gap, gap_i_q, itae, metrics, gains, plant}]; ``timeline`` [{t_s (wall, from the run's
-    start), kind, payload}]. Non-finite numbers are null.
+    start), kind, payload}]; ``diagnosis`` (added by :func:`run`: the ``gap-diagnosis/1``
+    of the axis-4 log before the payload change, :func:`diagnose_stationary`, plus
+    ``stretch_s`` [t0, t1]). Non-finite numbers are null.
     """
     from twin.jsonio import clean_json
     from tuning.tune_cli import PAPER_TABLE1
@@ -421,4 +452,4 @@ def _serve_until_interrupt(proc: subprocess.Popen) -> None:
                 proc.kill()
 
 
-__all__ = ["FORMAT", "add_arguments", "demo_json", "report_lines", "run"]
+__all__ = ["FORMAT", "add_arguments", "demo_json", "diagnose_stationary", "report_lines", "run"]

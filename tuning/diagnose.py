@@ -67,6 +67,7 @@ import json
 import math
 import os
 import tempfile
+import textwrap
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
@@ -75,7 +76,7 @@ import numpy as np
 from numba import njit
 from scipy import optimize, signal, stats
 
-from tuning.inverse_model import InverseFit, TorqueTerm, filtered_motion, fit_inverse
+from tuning.inverse_model import InverseFit, TorqueTerm, _intervals, filtered_motion, fit_inverse
 from tuning.regimes import RegimeThresholds, classify_regimes, gap_by_frequency, gap_by_position, gap_by_regime
 from twin.axislog import AxisLog
 from twin.effects import EFFECT_NAMES, G, delay_signal, effect_torque, saturate_signal
@@ -177,6 +178,7 @@ class GapDiagnosis:
     rounds: list
     matched: dict
     notes: list
+    stationarity: dict = field(default_factory=dict)
     t: np.ndarray = field(repr=False, default=None)
     pos: np.ndarray = field(repr=False, default=None)
     residual_before: np.ndarray = field(repr=False, default=None)
@@ -191,7 +193,8 @@ class GapDiagnosis:
              "unit": self.unit, "baseline": self.baseline, "where": self.where,
              "candidates": [c.as_dict() for c in self.candidates], "selected": list(self.selected),
              "final": self.final, "by_position": self.by_position, "by_frequency": self.by_frequency,
-             "by_frequency_after": self.by_frequency_after, "rounds": self.rounds, "matched": self.matched}
+             "by_frequency_after": self.by_frequency_after, "rounds": self.rounds, "matched": self.matched,
+             "stationarity": self.stationarity}
         d = _finite(d, notes, "")
         d["notes"] = notes
         return d
@@ -333,16 +336,30 @@ class _CommandLoop:
     u_max: float
     v_rms: float = math.inf  # rms of the voltage equation when R, L were re-matched [V]
 
-    def replay(self, log: AxisLog, u_max: float | None = None, delay: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        i_ref = _filled(log.columns["i_q_ref"])
+    def replay(self, log: AxisLog, u_max: float | None = None, delay: float = 0.0,
+               warmup: AxisLog | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(current, voltage) of the loop driven by the log's i_q_ref [A, V].
+
+        ``warmup``: the samples that directly precede ``log`` in time (the training part of
+        a time split): the loop is replayed over them first, so its integrator and current
+        enter ``log`` in the state the drive had. A cold start leaves the integrator at 0:
+        while the voltage is clamped (conditional integration) it stays wrong for the whole
+        clamped stretch (measured: 1.69 A rms replay error cold vs 0.007 A warm, on a
+        held-out part at the limit 89 % of the time).
+        """
+        parts = [log] if warmup is None else [warmup, log]
+        i_ref = np.concatenate([_filled(lg.columns["i_q_ref"]) for lg in parts])
         if log.has("vel"):
-            w = _filled(log.columns["vel"])
+            w = np.concatenate([_filled(lg.columns["vel"]) for lg in parts])
         else:
-            w = np.gradient(_filled(log.columns["pos"]), log.t)
+            w = np.gradient(np.concatenate([_filled(lg.columns["pos"]) for lg in parts]),
+                            np.concatenate([lg.t for lg in parts]))
         d, al, be = integrator_coefficients(1.0, self.dt)
         lim = self.u_max if u_max is None else u_max
-        return _current_replay(i_ref, w, self.dt, self.R, self.L, self.Ke, self.kp, self.ki, lim,
+        i, u = _current_replay(i_ref, w, self.dt, self.R, self.L, self.Ke, self.kp, self.ki, lim,
                                float(d), np.ascontiguousarray(al), np.ascontiguousarray(be), delay / self.dt)
+        n0 = i_ref.size - log.t.size
+        return i[n0:], u[n0:]
 
     def rematched(self, log: AxisLog, delay: float = 0.0) -> _CommandLoop:
         """R, L re-matched by the inverse model's voltage equation, the logged u_q applied
@@ -386,18 +403,21 @@ def command_loop(log: AxisLog) -> tuple[_CommandLoop | None, str]:
                         float(cur["kp"]), float(cur["ki"]), u_max), ""
 
 
-def _command_view(log: AxisLog, loop: _CommandLoop, u_max: float | None = None, delay: float = 0.0) -> AxisLog:
+def _command_view(log: AxisLog, loop: _CommandLoop, u_max: float | None = None, delay: float = 0.0,
+                  warmup: AxisLog | None = None) -> AxisLog:
     """The log with ``i_q`` := the current the nominal loop makes of ``i_q_ref``."""
     cols = {c: log.columns[c] for c in ("pos", "vel") if log.has(c)}
-    cols["i_q"] = loop.replay(log, u_max, delay)[0]
+    cols["i_q"] = loop.replay(log, u_max, delay, warmup)[0]
     return AxisLog.from_arrays(log.t, cols, log.meta, path=log.path)
 
 
-def _stable_views(train: AxisLog, held: AxisLog, loop: _CommandLoop, loop_h: _CommandLoop):
-    """Command views of both logs, or None if a replay is unstable (non-finite or > 10x the reference)."""
+def _stable_views(train: AxisLog, held: AxisLog, loop: _CommandLoop, loop_h: _CommandLoop,
+                  warmup: AxisLog | None = None):
+    """Command views of both logs, or None if a replay is unstable (non-finite or > 10x the reference).
+    ``warmup``: what precedes ``held`` in time (``_CommandLoop.replay``)."""
     out = []
-    for log, lp in ((train, loop), (held, loop_h)):
-        i = lp.replay(log)[0]
+    for log, lp, warm in ((train, loop, None), (held, loop_h, warmup)):
+        i = lp.replay(log, warmup=warm)[0]
         scale = float(np.nanmax(np.abs(log.columns["i_q_ref"]))) + 1e-9
         if not (np.all(np.isfinite(i)) and np.max(np.abs(i)) < 10 * scale):
             return None
@@ -735,7 +755,7 @@ def _command_delay_form(ev: _Evaluator, d: float, scanned: int, loop: _CommandLo
     loop = ev.loop.rematched(ev.raw_train, d) if loop is None else loop
     views = {}
     for which, raw in (("train", ev.raw_train), ("held", ev.raw_held)):
-        i = loop.replay(raw, None, d)[0]
+        i = loop.replay(raw, None, d, ev.held_warmup if which == "held" else None)[0]
         scale = float(np.nanmax(np.abs(raw.columns["i_q_ref"]))) + 1e-9
         if not (np.all(np.isfinite(i)) and np.max(np.abs(i)) < 10 * scale):
             return None  # this delay makes the logged (stable) current loop unstable: not a candidate
@@ -755,7 +775,8 @@ def _voltage_saturation_form(ev: _Evaluator, u_max: float, scanned: int) -> _For
     """Command channel: the nominal current loop replayed with its voltage clipped at u_max."""
     views = {}
     for which, raw in (("train", ev.raw_train), ("held", ev.raw_held)):
-        views[which] = decimate_log(_command_view(raw, ev.loop, u_max), ev.cutoff_hz)[0].columns["i_q"]
+        warm = ev.held_warmup if which == "held" else None
+        views[which] = decimate_log(_command_view(raw, ev.loop, u_max, warmup=warm), ev.cutoff_hz)[0].columns["i_q"]
 
     def transform(log: AxisLog, which: str) -> AxisLog:
         return _with_channel(log, "i_q", views[which])
@@ -796,6 +817,8 @@ class _VoltageDelay:
     rss1: float
     n_eff: float  # training samples counted by the noise bandwidth
     scanned: int  # grid points (Bonferroni factor)
+    R_ci: tuple = (-math.inf, math.inf)  # 95 % intervals of R [ohm] and L [H] at that delay (training)
+    L_ci: tuple = (-math.inf, math.inf)
 
     @property
     def reduction(self) -> float:
@@ -822,13 +845,15 @@ def _voltage_delay(train: AxisLog, held: AxisLog, d_max: float, band: float = VO
     """The delay that best closes the training voltage equation, scored on held-out (None: no u_q)."""
     dt = float(np.median(np.diff(train.t)))
 
-    def rss(d: float):
+    def rss(d: float, ci: bool = False):
         eq = _voltage_equation(train, d, band)
         if eq is None:
             return None
         a, y, n_eff = eq
         coef, *_ = np.linalg.lstsq(a, y, rcond=None)
         r = y - a @ coef
+        if ci:  # the inverse model's intervals (correlated residuals: N_eff samples)
+            return _intervals(a, r, coef, n_eff / y.size, ("R", "L"))
         return float(r @ r), coef, n_eff
 
     base = rss(0.0)
@@ -845,13 +870,15 @@ def _voltage_delay(train: AxisLog, held: AxisLog, d_max: float, band: float = VO
         if opt.fun < vals[k]:
             best = float(opt.x)
     rss1, coef1, _ = rss(best)
+    ci = rss(best, ci=True)
 
     def held_rms(d: float, coef: np.ndarray) -> float:
         a, y, _ = _voltage_equation(held, d, band)
         return _rms(y - a @ coef)
 
     return _VoltageDelay(best, float(coef1[0]), float(coef1[1]), held_rms(0.0, base[1]), held_rms(best, coef1),
-                         base[0], rss1, base[2], grid.size)
+                         base[0], rss1, base[2], grid.size, ci["R"] or (-math.inf, math.inf),
+                         ci["L"] or (-math.inf, math.inf))
 
 
 def _try_voltage_delay(ctx, ev, selected, current: _Scored, rule: SignificanceRule, notes: list):
@@ -885,8 +912,13 @@ def _try_voltage_delay(ctx, ev, selected, current: _Scored, rule: SignificanceRu
     if vd.delay < MIN_DELAY_SAMPLES * ctx.dt_log:
         reasons.append(f"delay {vd.delay:.3g} s < {MIN_DELAY_SAMPLES:g} sample: within the hold / spline "
                        "model of the voltage equation, not resolvable")
-    if vd.R <= 0 or vd.L <= 0:
-        reasons.append(f"R = {vd.R:.3g} ohm, L = {vd.L:.3g} H at this delay: non-physical")
+    # non-physical only when the data say so (the rule's (c), as for friction): an interval
+    # wholly below 0. At a constant speed di/dt is barely excited and L's estimate can fall
+    # slightly below 0 while the delay is well determined (a seed-7 benchmark log: d = 0.584 ms
+    # for a true 0.583 ms, 73 % of the voltage equation's residual, L = -0.1 mH)
+    if vd.R_ci[1] < 0 or vd.L_ci[1] < 0:
+        reasons.append(f"R = {vd.R:.3g} ohm, L = {vd.L:.3g} H at this delay: non-physical (95 % interval "
+                       f"below 0)")
     res = CandidateResult("delay", params, sc.rms_held, red, not reasons, p, None, "; ".join(reasons))
     return res, sc, form
 
@@ -1027,6 +1059,7 @@ class _Evaluator:
     voltage_delay: object = None  # _VoltageDelay once computed (False: not computable)
     loop_design: _CommandLoop = None  # the loop with the datasheet R, L
     wide: object = None  # _WideEvidence once computed (False: not applicable)
+    held_warmup: AxisLog = None  # the raw samples just before raw_held (time split), for replays
 
     def _apply(self, log: AxisLog, forms: Sequence[_Form], which: str) -> AxisLog:
         for f in sorted(forms, key=lambda f: not f.replaces_channel):
@@ -1074,6 +1107,121 @@ def _ci_ok(form: _Form, fit: InverseFit) -> tuple[bool | None, str]:
     if not any_known:
         return None, "confidence interval not computable"
     return False, "amplitude's 95 % interval includes 0"
+
+
+# --------------------------------------------------------------------------- stationarity
+# A plant change (a payload picked, a gear exchanged) is no unmodelled effect. Its trace: the
+# residual of the model fitted on training jumps to a higher level at some instant INSIDE the
+# training part and stays there through the held-out part. An effect is excited by regimes
+# (reversals, speeds, poses) and raises the windows where they occur, not a whole stretch of
+# training and all of the held-out part; an effect that only the held-out part excites (an
+# extrapolation) raises the held-out part alone: both leave a training window stretch at the
+# old level. Thresholds: docs/diagnosis.md (measured on benchmark logs and the demo).
+STATIONARITY_WINDOWS = 40  # windows of the whole log (training + held-out) [-]
+STATIONARITY_MIN_AFTER = 3  # training windows after the change point, at least [-]
+STATIONARITY_RATIO = 3.0  # state-matched residual level after / before the change [-]
+STATIONARITY_EXCESS = 0.1  # and the excess over the old level, relative to the effort's rms [-]
+
+
+N_CELLS = 14
+
+
+def _state_cells(vel: np.ndarray, acc: np.ndarray, v_scale: float, a_scale: float) -> np.ndarray:
+    """Operating-state cell of each sample [0..13]: standstill (|v| < 5 % of v_scale) or the
+    speed's sign x 3 magnitude bins (5-30-60-100 %), times |acc| below / above 30 % of a_scale."""
+    av = np.abs(vel) / max(v_scale, 1e-300)
+    mag = np.digitize(av, [0.05, 0.3, 0.6])  # 0 standstill, 1..3
+    sv = np.where(mag == 0, 0, np.where(vel > 0, mag, mag + 3))  # 0..6
+    return sv * 2 + (np.abs(acc) > 0.3 * a_scale)
+
+
+def _state_matched_rise(cells_a, r_a, cells_x, r_x, min_n: int = 20) -> tuple[float, float, float]:
+    """rms of stretch X relative to what stretch A's residual level per state cell predicts for
+    X's mix of states; the share of X's samples in cells both stretches visit; the rms excess
+    sqrt(mean(r_x^2) - predicted) over those samples [channel unit]."""
+    n_cells = N_CELLS
+    na = np.bincount(cells_a, minlength=n_cells)
+    msa = np.bincount(cells_a, weights=r_a * r_a, minlength=n_cells) / np.maximum(na, 1)
+    nx = np.bincount(cells_x, minlength=n_cells)
+    ssx = np.bincount(cells_x, weights=r_x * r_x, minlength=n_cells)
+    ok = (na >= min_n) & (nx >= min_n)
+    if not ok.any():
+        return 1.0, 0.0, 0.0
+    pred, ss, n = float(np.sum(nx[ok] * msa[ok])), float(np.sum(ssx[ok])), float(nx[ok].sum())
+    rise = math.sqrt(ss / pred) if pred > 0 else 1.0
+    return rise, n / max(float(nx.sum()), 1.0), math.sqrt(max(ss - pred, 0.0) / n)
+
+
+def _level_change(s_tr, r_tr: np.ndarray, s_he, r_he: np.ndarray, scale: float) -> dict:
+    """The strongest lasting, state-matched rise of the residual level that starts inside training.
+
+    For each candidate change time t_c on a grid of ``STATIONARITY_WINDOWS`` steps, with at
+    least ``STATIONARITY_MIN_AFTER`` steps of training on each side: A = training before
+    t_c, B = training after, C = held-out. Each stretch's residual is compared with A's in
+    the same operating states (``_state_cells``: standstill, speed sign and size,
+    acceleration), so an effect that some speeds or reversals excite raises B or C only as
+    far as those states are new; rise = min(ratio B / A, ratio C / A), counted where >= half
+    of B's and C's samples lie in states A visited; ``excess``: the smaller of B's and C's
+    rms excess over A's level, relative to ``scale`` (the measured channel's rms). Returns
+    {t_change [s], rise, coverage, excess}.
+    """
+    v_scale = float(np.percentile(np.abs(np.concatenate([s_tr.vel, s_he.vel])), 99))
+    a_scale = float(np.percentile(np.abs(np.concatenate([s_tr.acc, s_he.acc])), 99))
+    c_tr = _state_cells(s_tr.vel, s_tr.acc, v_scale, a_scale)
+    c_he = _state_cells(s_he.vel, s_he.acc, v_scale, a_scale)
+    t = s_tr.t
+    grid = np.linspace(float(t[0]), float(max(t[-1], s_he.t[-1])), STATIONARITY_WINDOWS + 1)[1:-1]
+    step = grid[1] - grid[0] if grid.size > 1 else math.inf
+    best = {"t_change": None, "rise": 1.0, "coverage": 0.0, "excess": 0.0}
+    for tc in grid:
+        if tc - t[0] < STATIONARITY_MIN_AFTER * step or t[-1] - tc < STATIONARITY_MIN_AFTER * step:
+            continue
+        a, b = t < tc, t >= tc
+        rb, cov_b, eb = _state_matched_rise(c_tr[a], r_tr[a], c_tr[b], r_tr[b])
+        rc, cov_c, ec = _state_matched_rise(c_tr[a], r_tr[a], c_he, r_he)
+        if min(cov_b, cov_c) < 0.5:
+            continue
+        rise = min(rb, rc)
+        if rise > best["rise"]:
+            best.update(t_change=float(tc), rise=rise, coverage=min(cov_b, cov_c),
+                        excess=min(eb, ec) / scale if scale > 0 else 0.0)
+    return best
+
+
+def _ci_text(ci) -> str:
+    return "[n/a]" if ci is None else f"[{ci[0]:.4g}, {ci[1]:.4g}]"
+
+
+def _stationarity(base: _Scored, ev: _Evaluator) -> dict:
+    """Do the training and held-out parts come from the same plant?
+
+    ``_level_change`` on the residual of J, B, offset fitted on training, on the MEASURED
+    effort against the measured motion (the mechanics alone: a payload changes them, a
+    voltage limit or a delay of the current loop does not); and the same model re-matched
+    on the held-out part, for the reader (J, B, offset with 95 % intervals on each part).
+    """
+    views = []
+    for lg in (ev.raw_train, ev.raw_held):
+        cols = {c: lg.columns[c] for c in ("pos", "vel", "i_q", "effort") if lg.has(c)}
+        views.append(decimate_log(AxisLog.from_arrays(lg.t, cols, lg.meta), ev.cutoff_hz)[0])
+    tr, he = views
+    fit = fit_inverse(tr, cutoff_hz=ev.cutoff_hz)
+    s_tr, s_he = fit.filtered(tr), fit.filtered(he)
+    r_he = s_he.measured - fit.predict_filtered(s_he)
+    lc = _level_change(s_tr, fit.residual, s_he, r_he, _rms(np.concatenate([s_tr.measured, s_he.measured])))
+    same = not (lc["rise"] >= STATIONARITY_RATIO and lc["excess"] >= STATIONARITY_EXCESS)
+    out = {"same_plant": same, "channel": s_tr.channel, "level_change": lc,
+           "rule": {"windows": STATIONARITY_WINDOWS, "min_training_windows_after": STATIONARITY_MIN_AFTER,
+                    "rise": STATIONARITY_RATIO, "excess": STATIONARITY_EXCESS}}
+    try:
+        fit_h = fit_inverse(he, cutoff_hz=ev.cutoff_hz)
+        out["rematched"] = {n: {"train": fit.params[n], "held": fit_h.params[n],
+                                "train_ci95": fit.ci95.get(n), "held_ci95": fit_h.ci95.get(n)}
+                            for n in ("J", "B", "offset") if n in fit.params and n in fit_h.params}
+    except (DataError, ParameterError, ValueError) as exc:
+        out["rematched"] = None
+        out["rematched_reason"] = str(exc)
+    return out
 
 
 # --------------------------------------------------------------------------- suitability
@@ -1124,6 +1272,55 @@ def _scan(ev: _Evaluator, selected: list[_Form], forms: list[_Form]) -> tuple[_F
     if best is None:
         raise DataError("no grid point could be fitted")
     return best
+
+
+def _voltage_saturation_scan(ev: _Evaluator, selected: list[_Form]) -> tuple[_Form, _Scored]:
+    """The voltage limit u_max of the replayed current loop: grid, then bounded refinement.
+
+    Grid: 0.5-0.95 of the unclipped replay's peak voltage on training, plus the largest
+    |u_q| the log itself shows on training (a clamped command plateaus there). Then a
+    bounded scalar search between the best point's neighbours, by TRAINING rss. The limit
+    must be found finely: where the drive runs at the limit, the current is set by the
+    headroom u_max - Ke w - R i, a few % of u_max (a grid point 1.4 % below the true limit
+    left a 25 V limit at 64 rad/s, 89 % of the held-out part at the limit, with no headroom:
+    held-out -115 %, a seed-83 benchmark log). Bonferroni factor: the grid's size.
+    """
+    u_peak = float(np.max(np.abs(ev.loop.replay(ev.raw_train)[1])))
+    grid = u_peak * np.array([0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95])
+    if ev.raw_train.has("u_q"):
+        u_log = float(np.nanmax(np.abs(ev.raw_train.columns["u_q"])))
+        if 0.3 * u_peak < u_log < u_peak:
+            grid = np.append(grid, u_log)
+    grid = np.unique(grid)
+    n = grid.size
+    scored = {}
+
+    def fit(u: float):
+        if u not in scored:
+            form = _voltage_saturation_form(ev, u, n)
+            scored[u] = (form, ev.evaluate(selected + [form]))
+        return scored[u]
+
+    rss = []
+    for u in grid:
+        try:
+            rss.append(fit(float(u))[1].rss_train)
+        except (DataError, ParameterError):
+            rss.append(math.inf)
+    k = int(np.argmin(rss))
+    if not math.isfinite(rss[k]):
+        raise DataError("no voltage limit of the grid could be fitted")
+    lo, hi = float(grid[max(k - 1, 0)]), float(grid[min(k + 1, n - 1)])
+
+    def cost(u: float) -> float:
+        try:
+            return fit(float(u))[1].rss_train
+        except (DataError, ParameterError):
+            return math.inf
+    if hi > lo:
+        optimize.minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3 * lo, "maxiter": 12})
+    best = min(scored, key=lambda u: scored[u][1].rss_train)
+    return scored[best]
 
 
 def _cogging_periods(ctx: _Context, base_fit: InverseFit, train: AxisLog) -> tuple[int, int, float]:
@@ -1213,9 +1410,7 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
         f, sc = _scan(ev, selected, [_delay_form(ctx, float(d), grid.size) for d in grid])
         return f, sc
     if effect == "saturation" and ev.loop is not None:
-        u_peak = float(np.max(np.abs(ev.loop.replay(ev.raw_train)[1])))
-        grid = u_peak * np.array([0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95])
-        return _scan(ev, selected, [_voltage_saturation_form(ev, float(u), grid.size) for u in grid])
+        return _voltage_saturation_scan(ev, selected)
     if effect == "saturation":
         raw = np.abs(np.asarray(ev.train.columns[ctx.channel], dtype=float))
         raw = raw[np.isfinite(raw)]
@@ -1315,6 +1510,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
     dt_log = float(np.median(np.diff(train.t)))
     fc = band / dt_log  # the band the gap is measured in: default fs / 20 (the inverse model's)
     orig_train, orig_held = train, held
+    warmup = train if validate is None else None  # a time split: held-out replays continue from training
     loop, why = command_loop(train)
     loop_h = command_loop(held)[0] if loop is not None else None
     loop_design = loop  # datasheet R, L (L sets the current loop's design bandwidth)
@@ -1322,7 +1518,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
     if loop is not None and loop_h is not None and train.has("u_q") and train.has("i_q"):
         # re-match R, L of the current loop: the inverse model's voltage equation on training
         m = loop.rematched(train)
-        views = _stable_views(train, held, m, replace(loop_h, R=m.R, L=m.L))
+        views = _stable_views(train, held, m, replace(loop_h, R=m.R, L=m.L), warmup)
         if views is not None:
             loop, loop_h = m, replace(loop_h, R=m.R, L=m.L)
             notes.append(f"current loop re-matched from u_q: R = {m.R:.4g} ohm, L = {m.L:.4g} H")
@@ -1330,7 +1526,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
             notes.append(f"current loop re-matched from u_q (R = {m.R:.4g} ohm, L = {m.L:.4g} H) replays unstable: "
                          "nominal R, L kept")
     if loop is not None and loop_h is not None and views is None:
-        views = _stable_views(train, held, loop, loop_h)
+        views = _stable_views(train, held, loop, loop_h, warmup)
         if views is None:
             notes.append("the nominal current loop replays unstable: the gap is measured on i_q instead")
             loop = None
@@ -1360,12 +1556,29 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
         notes.append(f"fitted and scored on the {fc:.4g} Hz band, decimated by {m_tr} (training) / {m_h} (held-out)")
     ev = _Evaluator(train, held, rng, particles=particles, iterations=iterations, cutoff_hz=fc)
     ev.raw_train, ev.raw_held, ev.loop, ev.loop_design = orig_train, orig_held, loop, loop_design
+    ev.held_warmup = warmup
     base = ev.evaluate([])
     ctx = replace(_context(train, base.fit, dt_log), passes=2 if m_tr > 1 else 1)
     s_held = base.fit.filtered(held)
     unit = {"i_q": "A"}.get(ctx.channel, "N" if ctx.joint_type == "prismatic" else "N m")
     measured_rms = _rms(s_held.measured)
 
+    try:
+        stationarity = _stationarity(base, ev)
+    except (DataError, ParameterError, ValueError) as exc:
+        stationarity = {"same_plant": None, "reason": f"not checked: {exc}"}
+    changed = ""
+    if stationarity.get("same_plant") is False:
+        lc = stationarity["level_change"]
+        changed = (f"not judged: the plant changed (the {stationarity['channel']} residual of the model fitted on "
+                   f"training rose {lc['rise']:.1f}x at t = {lc['t_change']:.4g} s in the same operating states "
+                   f"and stayed there through the held-out part)")
+        jr = (stationarity.get("rematched") or {}).get("J")
+        jtxt = (f"; J re-matched on the held-out part {jr['held']:.4g} {_ci_text(jr['held_ci95'])} vs "
+                f"{jr['train']:.4g} {_ci_text(jr['train_ci95'])} on training" if jr else "")
+        notes.append(f"NOT A DIAGNOSIS: training and held-out parts do not come from the same plant: {changed[12:]}"
+                     f"{jtxt}; no effect is blamed for that; diagnose a stationary stretch of the log (or pass "
+                     "--validate with a log of the same plant)")
     current, selected, sel_names, rounds = base, [], [], []
     first_round: list[CandidateResult] = []
     remaining = list(candidates)
@@ -1382,6 +1595,11 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
                        "tried": [{"effect": r.effect, "reduction": r.reduction, "significant": r.significant}
                                  for r, _, _ in tried]})
         winners = [x for x in tried if x[0].significant]
+        if changed:  # a plant change: what each effect would have removed is reported, none is selected
+            first_round = [replace(r, significant=False, reason="; ".join(x for x in (changed, r.reason) if x))
+                           for r in first_round]
+            rounds[-1]["tried"] = [dict(x, significant=False) for x in rounds[-1]["tried"]]
+            break
         if not winners:
             break
         res, sc, form = winners[0]
@@ -1417,7 +1635,8 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
         matched={"baseline": matched_base, "final": matched, "cutoff_hz": ctx.fc, "fits": ev.fits,
                  "rule": {"min_reduction": rule.min_reduction, "min_reduction_dynamic": rule.min_reduction_dynamic,
                           "alpha": rule.alpha, "require_ci": rule.require_ci}},
-        notes=notes, t=s_held.t, pos=s_held.pos, residual_before=r0, residual_after=r1, regimes=split, dt=ctx.dt)
+        notes=notes, stationarity=stationarity, t=s_held.t, pos=s_held.pos, residual_before=r0, residual_after=r1,
+        regimes=split, dt=ctx.dt)
 
 
 # --------------------------------------------------------------------------- output
@@ -1478,7 +1697,12 @@ def format_summary(diag: GapDiagnosis, width: int = 80) -> str:
         ps = ", ".join(f"{k}={v:.3g}" for k, v in list(c.params.items())[:3])
         lines.append(f"  {c.effect:<38}{_pct(c.reduction):>9}  {'yes' if c.significant else 'no':<7}  {ps}"[:width])
     sel = " + ".join(diag.selected) if diag.selected else "none (nothing significant beyond noise)"
-    lines += ["", f"SELECTED: {sel}"]
+    st = diag.stationarity or {}
+    if st.get("same_plant") is False:
+        lc = st["level_change"]
+        sel = (f"NOT DIAGNOSED: the plant changed at t ~ {lc['t_change']:.3g} s (residual level x{lc['rise']:.1f} "
+               "in the same operating states): no effect is blamed; diagnose a stationary stretch")
+    lines += ["", *textwrap.wrap(f"SELECTED: {sel}", width, subsequent_indent="  ")]
     return "\n".join(line[:width] for line in lines)
 
 

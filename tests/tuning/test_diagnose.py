@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from servotwin.cli import main as cli_main
-from tuning.diagnose import FORMAT, SignificanceRule, check_suitable, diagnose, f_test, write_report
+from tuning.diagnose import FORMAT, SignificanceRule, check_suitable, diagnose, f_test, format_summary, write_report
 from tuning.diagnose import _voltage_delay  # the delay evidence, tested against a closed form
 from twin.axislog import AxisLog, write_axis_log
 from twin.errors import DataError, LogFormatError, ParameterError
@@ -285,3 +285,88 @@ def test_backlash_log_is_reported_as_backlash_not_flexibility():
     assert d.selected and d.selected[0] == "backlash"
     first = {c.effect: c for c in d.candidates}
     assert first["backlash"].reduction >= 0.20  # the significance rule's own 20 % for these forms
+
+
+def _j_step_log(step_at: float, factor: float, T=8000, dt=5e-4, tau_c=0.05, noise=0.002, seed=0):
+    """``_sine_log``'s rigid axis with Coulomb friction whose inertia jumps by ``factor`` at
+    ``step_at`` of the log (a payload picked), closed form."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) * dt
+    w = 2 * np.pi * 1.3
+    pos = 20 * np.sin(w * t) + 5 * np.sin(3.1 * w * t)
+    vel = 20 * w * np.cos(w * t) + 5 * 3.1 * w * np.cos(3.1 * w * t)
+    acc = -20 * w * w * np.sin(w * t) - 5 * (3.1 * w) ** 2 * np.sin(3.1 * w * t)
+    J = np.where(t >= step_at * t[-1], factor * 2e-4, 2e-4)
+    tau = J * acc + 1e-3 * vel + tau_c * np.tanh(vel / 0.2)
+    i_q = tau / 0.5 + noise * rng.standard_normal(T)
+    return AxisLog.from_arrays(t, {"pos": pos, "i_q": i_q}, {"side": "motor", "motor": {"kt": 0.5}})
+
+
+@pytest.mark.slow
+def test_plant_change_between_training_and_held_out_is_not_blamed_on_an_effect():
+    cands = ("coulomb_friction", "stribeck_friction", "gravity")
+    # J doubles at 60 % of the log: the last 10 % of training and all of the held-out part
+    # (the last 30 %) come from the heavier plant, as in `servotwin demo` (payload at 11.1 s
+    # of 18.4 s, held-out from 12.9 s)
+    d = diagnose(_j_step_log(0.6, 2.0), None, rng=np.random.default_rng(1), candidates=cands)
+    st = d.to_dict()["stationarity"]
+    assert st["same_plant"] is False and d.selected == []
+    # dated on the grid (1/40 of the filtered span, ~0.1 s): a grid time just before the true
+    # 2.4 s leaves a few old-plant samples in B, so the best lies within 2 steps before it
+    # (measured 2.29 s)
+    assert 2.4 - 0.2 <= st["level_change"]["t_change"] <= 2.4 + 1e-9
+    assert st["level_change"]["rise"] >= 3.0  # the rule's threshold (measured 4.8)
+    j = st["rematched"]["J"]
+    # held-out part: the new plant alone, noise 0.002 A over ~2.4e3 samples: J within 2 %
+    # (measured 4.000e-4); training mixes both plants, so its interval lies below the held-out's
+    assert j["held"] == pytest.approx(4e-4, rel=0.02) and j["train_ci95"][1] < j["held_ci95"][0]
+    assert any(n.startswith("NOT A DIAGNOSIS") for n in d.notes)
+    assert all(not c.significant and "plant changed" in c.reason for c in d.candidates)
+    assert "NOT DIAGNOSED" in format_summary(d)
+    # the same axis without the step: one plant, and its Coulomb friction is found
+    d0 = diagnose(_j_step_log(0.6, 1.0), None, rng=np.random.default_rng(1), candidates=cands)
+    assert d0.stationarity["same_plant"] is True and d0.selected[:1] == ["coulomb_friction"]
+
+
+def test_held_out_replay_continues_from_the_training_part():
+    from bench.gap_benchmark import make_log
+    from tuning.diagnose import command_loop
+
+    log = make_log("saturation", np.random.default_rng(5), duration=1.0, dt=5e-4)
+    tr, he = log.split(0.7)
+    loop, _ = command_loop(log)
+    u_max = 0.7 * float(np.max(np.abs(log.columns["u_q"])))
+    full_i, full_u = loop.replay(log, u_max, 2e-4)
+    i, u = loop.replay(he, u_max, 2e-4, warmup=tr)
+    # the same recursion over the same samples: identical to the whole log's replay (exact)
+    np.testing.assert_array_equal(i, full_i[tr.t.size:])
+    np.testing.assert_array_equal(u, full_u[tr.t.size:])
+
+
+@pytest.mark.slow
+def test_voltage_limit_found_on_a_log_at_the_limit_most_of_the_time():
+    from bench.gap_benchmark import LABELS, make_log
+    # development seed 83, first saturation log: u_max 25.04 V, at the limit 46 % of training
+    # and 89 % of the held-out part (64 rad/s, Ke w = 24.7 V). Before: a cold replay of the
+    # held-out part (integrator at 0 while clamped) and a 5 %-step grid (24.70 V) gave -115 %.
+    log = make_log("saturation", np.random.default_rng([83, LABELS.index("saturation"), 0]))
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("saturation", "delay", "coulomb_friction"))
+    assert d.selected[:1] == ["saturation"]
+    c = d.candidates[0]
+    # refined to within 0.1 % of the true limit (measured 25.034 V) and almost all of the gap
+    assert c.params["u_max"] == pytest.approx(25.04, rel=1e-3) and c.reduction > 0.9
+
+
+@pytest.mark.slow
+def test_delay_found_where_inductance_is_barely_excited():
+    from bench.gap_benchmark import LABELS, make_log
+    # development seed 7, first delay log: 0.385 + 0.198 ms, training at near-constant speed,
+    # so L at the fitted delay is -0.1 mH with an interval [-0.9, 0.7] mH (not physical only
+    # if the interval lies below 0); before, "L <= 0: non-physical" dropped the 73 % delay
+    log = make_log("delay", np.random.default_rng([7, LABELS.index("delay"), 0]))
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("delay", "coulomb_friction", "saturation"))
+    assert d.selected[:1] == ["delay"]
+    c = d.candidates[0]
+    # the voltage equation's grid + bounded refinement (0.02 sample): within 0.1 sample of
+    # the true 0.583 ms at 4 kHz (measured 0.584 ms)
+    assert c.params["delay"] == pytest.approx(0.583e-3, abs=0.1 * 2.5e-4)

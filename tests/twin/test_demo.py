@@ -144,6 +144,24 @@ def test_demo_writes_the_axis4_log_and_prints_the_table(demo_run, capsys):
     assert "n/a" in next(s for s in report_lines(doc2) if s.startswith("opt-FOPI"))
 
 
+@pytest.mark.slow
+def test_demo_diagnoses_the_stationary_stretch_and_the_whole_log_is_a_plant_change(demo_run):
+    from tuning.diagnose import diagnose
+
+    _, out, doc = demo_run
+    dg, t_pay = doc["diagnosis"], doc["payload"]["t_change_s"]
+    assert dg["format"] == "gap-diagnosis/1" and dg["stretch_s"][1] < t_pay  # only before the payload
+    assert dg["stationarity"]["same_plant"] is True  # one plant: a diagnosis, not a plant change
+    # the whole log: the payload change lies between the training and the held-out part; the
+    # stationarity check reports it (dated before the held-out part) instead of an effect
+    whole = diagnose(read_axis_log(out / "demo_axis4.csv"), None, rng=np.random.default_rng(0))
+    st = whole.stationarity
+    assert st["same_plant"] is False and whole.selected == []
+    # dated within 2 grid steps (1/40 of the log) of the change
+    step = doc["program"]["cycle_s"] * 5 / 40
+    assert abs(st["level_change"]["t_change"] - t_pay) <= 2 * step
+
+
 def test_physical_only_demo_writes_the_axis4_log(tmp_path, capsys):
     ns = argparse.Namespace(out=tmp_path, cycles=1, payload_kg=0.0)
     assert physical.run(ns) == 0
