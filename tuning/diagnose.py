@@ -1277,11 +1277,9 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
         span = max(ctx.pos_hi - ctx.pos_lo, 1e-12)
         w_hi = min(0.05 * span, 0.5 if ctx.joint_type == "revolute" else 0.01 * span)
-        dz, sc_dz = _play_scan(ev, ctx, selected, np.geomspace(w_hi / 100, w_hi, PLAY_WIDTHS))
-        fl = _two_mass(ctx, "backlash")
-        sc_fl = ev.evaluate(selected + [fl])
-        # the better on TRAINING data (held-out is not used to choose)
-        return (dz, sc_dz) if sc_dz.rss_train < sc_fl.rss_train else (fl, sc_fl)
+        # the play alone: the two-mass spring below the split (a floating load coupled in the
+        # mean) was the false alarm on effect-free logs (25 %, docs/diagnosis.md)
+        return _play_scan(ev, ctx, selected, np.geomspace(w_hi / 100, w_hi, PLAY_WIDTHS))
     if effect in ("backlash", "flexibility"):
         if not ctx.J > 0:
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")

@@ -295,13 +295,15 @@ def test_two_mass_split_is_three_times_the_speed_loop_bandwidth():
 
 
 @pytest.mark.slow
-def test_backlash_log_is_reported_as_backlash_not_flexibility():
+def test_backlash_log_is_not_taken_for_flexibility():
     from bench.gap_benchmark import make_log
     # seed 83's first backlash log (play 0.065 rad, J_load 3.1e-5 kg m^2, 8 kHz): before H17
-    # the unrestricted two-mass form took it for a 27 Hz "flexibility"; measured now:
-    # backlash (floating-load form) 24 % held-out, flexibility above the split 9 %.
+    # the unrestricted two-mass form took it for a 27 Hz "flexibility"; restricted above the
+    # split it removes 9 %. Backlash itself is missed here now: the play form removes 14 %
+    # (even the true width only 13 %); the two-mass form below the split found it at 24 %
+    # but was dropped for backlash (a 25 % false alarm on an effect-free log, docs).
     log = make_log("backlash", np.random.default_rng(83))
     d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("backlash", "flexibility"))
-    assert d.selected and d.selected[0] == "backlash"
+    assert "flexibility" not in d.selected
     first = {c.effect: c for c in d.candidates}
-    assert first["backlash"].reduction >= 0.20  # the significance rule's own 20 % for these forms
+    assert first["flexibility"].reduction < 0.20  # below the 20 % rule of the dynamic forms
