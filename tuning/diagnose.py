@@ -110,6 +110,8 @@ class SignificanceRule:
             (backlash, flexibility) [-]: a searched load resonance has more freedom than
             its three parameters (the F-test undercounts it); on effect-free benchmark logs
             it removed up to 15 % of the gap (seeds 5, 47), real compliances 16-66 %.
+            Backlash's play form keeps it: <= 11 % on effect-free logs, up to 19 % on
+            other effects' logs (docs/diagnosis.md).
     """
 
     min_reduction: float = 0.05
