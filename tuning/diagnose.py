@@ -28,10 +28,9 @@ Pipeline (``diagnose``):
      ``q3`` logged on axis 2 or 3: cos / sin of q2 and q2 + q3 (``_pose_gravity``);
    - ``flexibility``: the two-mass spring form of ``effect_torque`` (load side integrated
      from the measured motor motion; PSO), load frequency above 3x the speed loop's
-     bandwidth (``_two_mass_split``); ``backlash``: the same form below it (a load
-     floating in a play, coupled in the mean) or a load in a play with a plastic
+     bandwidth (``_two_mass_split``); ``backlash``: a load in a play with a plastic
      contact (``_play_basis``, integrated at the log rate; linear in J_load, width
-     scanned and refined), the better on training data;
+     scanned and refined);
    - ``delay``: with ``u_q``, ``i_q`` and ``motor.ke``, chosen and judged on the voltage
      equation (``_VoltageDelay``) and replayed in the current loop; otherwise the effort
      channel shifted in time (``delay_signal``: the drive applies the command ``d``
