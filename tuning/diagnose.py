@@ -772,8 +772,9 @@ def _play_backlash(ev: _Evaluator, ctx: _Context, motion: tuple, width: float, s
 
 def _play_scan(ev: _Evaluator, ctx: _Context, selected: list[_Form], grid: np.ndarray) -> tuple[_Form, _Scored]:
     """The play width by TRAINING residual: the grid, then a bounded refinement between the
-    best point's neighbours (the fit is sharp in the width: 0.8x the true play removed half
-    of what the true one did on benchmark logs). The Bonferroni factor counts every width tried."""
+    best point's neighbours (the fit is sharp in the width: 0.8x the true play removed about
+    half of what the true one did on three benchmark logs). The Bonferroni factor counts
+    every width tried."""
     motion = _play_motion(ev, ctx)
     best_f, best = _scan(ev, selected, [_play_backlash(ev, ctx, motion, float(w), grid.size) for w in grid])
     k = int(np.argmin(np.abs(grid - best_f.scan_value["width"])))
