@@ -28,10 +28,9 @@ Pipeline (``diagnose``):
      ``q3`` logged on axis 2 or 3: cos / sin of q2 and q2 + q3 (``_pose_gravity``);
    - ``flexibility``: the two-mass spring form of ``effect_torque`` (load side integrated
      from the measured motor motion; PSO), load frequency above 3x the speed loop's
-     bandwidth (``_two_mass_split``); ``backlash``: the same form below it (a load
-     floating in a play, coupled in the mean) or a load in a play with a plastic
+     bandwidth (``_two_mass_split``); ``backlash``: a load in a play with a plastic
      contact (``_play_basis``, integrated at the log rate; linear in J_load, width
-     scanned and refined), the better on training data;
+     scanned and refined);
    - ``delay``: with ``u_q``, ``i_q`` and ``motor.ke``, chosen and judged on the voltage
      equation (``_VoltageDelay``) and replayed in the current loop; otherwise the effort
      channel shifted in time (``delay_signal``: the drive applies the command ``d``
@@ -111,6 +110,8 @@ class SignificanceRule:
             (backlash, flexibility) [-]: a searched load resonance has more freedom than
             its three parameters (the F-test undercounts it); on effect-free benchmark logs
             it removed up to 15 % of the gap (seeds 5, 47), real compliances 16-66 %.
+            Backlash's play form keeps it: <= 11 % on effect-free logs, up to 19 % on
+            other effects' logs (docs/diagnosis.md).
     """
 
     min_reduction: float = 0.05
@@ -791,8 +792,9 @@ def _play_backlash(ev: _Evaluator, ctx: _Context, motion: tuple, width: float, s
 
 def _play_scan(ev: _Evaluator, ctx: _Context, selected: list[_Form], grid: np.ndarray) -> tuple[_Form, _Scored]:
     """The play width by TRAINING residual: the grid, then a bounded refinement between the
-    best point's neighbours (the fit is sharp in the width: 0.8x the true play removed half
-    of what the true one did on benchmark logs). The Bonferroni factor counts every width tried."""
+    best point's neighbours (the fit is sharp in the width: 0.8x the true play removed about
+    half of what the true one did on three benchmark logs). The Bonferroni factor counts
+    every width tried."""
     motion = _play_motion(ev, ctx)
     best_f, best = _scan(ev, selected, [_play_backlash(ev, ctx, motion, float(w), grid.size) for w in grid])
     k = int(np.argmin(np.abs(grid - best_f.scan_value["width"])))
@@ -1474,11 +1476,9 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
         span = max(ctx.pos_hi - ctx.pos_lo, 1e-12)
         w_hi = min(0.05 * span, 0.5 if ctx.joint_type == "revolute" else 0.01 * span)
-        dz, sc_dz = _play_scan(ev, ctx, selected, np.geomspace(w_hi / 100, w_hi, PLAY_WIDTHS))
-        fl = _two_mass(ctx, "backlash")
-        sc_fl = ev.evaluate(selected + [fl])
-        # the better on TRAINING data (held-out is not used to choose)
-        return (dz, sc_dz) if sc_dz.rss_train < sc_fl.rss_train else (fl, sc_fl)
+        # the play alone: the two-mass spring below the split (a floating load coupled in the
+        # mean) was the false alarm on effect-free logs (25 %, docs/diagnosis.md)
+        return _play_scan(ev, ctx, selected, np.geomspace(w_hi / 100, w_hi, PLAY_WIDTHS))
     if effect in ("backlash", "flexibility"):
         if not ctx.J > 0:
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
