@@ -75,6 +75,7 @@ import numpy as np
 from numba import njit
 from scipy import optimize, signal, stats
 
+from tuning.flexibility import J_RATIO, ZETA_BOUNDS, flexibility_evidence, resonance_highpass
 from tuning.inverse_model import InverseFit, TorqueTerm, filtered_motion, fit_inverse
 from tuning.regimes import RegimeThresholds, classify_regimes, gap_by_frequency, gap_by_position, gap_by_regime
 from twin.axislog import AxisLog
@@ -109,18 +110,26 @@ class SignificanceRule:
             (backlash, flexibility) [-]: a searched load resonance has more freedom than
             its three parameters (the F-test undercounts it); on effect-free benchmark logs
             it removed up to 15 % of the gap (seeds 5, 47), real compliances 16-66 %.
+        min_reduction_flex: Least held-out reduction of the flexibility evidence (the
+            two-mass plant's output error on its band, ``tuning.flexibility``, H18) [-]: on
+            42 effect-free benchmark logs it removed at most 1.5 %, on other effects' logs
+            that pass its physical checks at most 7 %; true compliances 5-91 % (seeds 47,
+            83, 100-115, 400-429).
     """
 
     min_reduction: float = 0.05
     alpha: float = 1e-3
     require_ci: bool = True
     min_reduction_dynamic: float = 0.2
+    min_reduction_flex: float = 0.1
 
     def __post_init__(self) -> None:
         o = type(self).__name__
         object.__setattr__(self, "min_reduction", check_range(o, "min_reduction", self.min_reduction, 0.0, 1.0))
         object.__setattr__(self, "min_reduction_dynamic",
                            check_range(o, "min_reduction_dynamic", self.min_reduction_dynamic, 0.0, 1.0))
+        object.__setattr__(self, "min_reduction_flex",
+                           check_range(o, "min_reduction_flex", self.min_reduction_flex, 0.0, 1.0))
         object.__setattr__(self, "alpha", check_range(o, "alpha", self.alpha, 0.0, 1.0, lo_open=True))
 
 
@@ -998,6 +1007,155 @@ def _try_wide_cogging(ctx, ev, selected, current: _Scored, rule: SignificanceRul
                            "; ".join(reasons)), sc, form
 
 
+# --------------------------------------------------------------------------- flexibility (H18)
+def _resonance_form(ctx: _Context, f0: float, zeta: float, scanned: int) -> _Form:
+    """Gear compliance in the gap's band: -J_load s^2 / (s^2 + 2 zeta w0 s + w0^2) acc
+    (``tuning.flexibility.resonance_highpass``), linear in J_load for the given f0, zeta.
+
+    Linear and time-invariant in the motion, so evaluated on the filtered motion it is
+    already filtered like the effort: no parallel filtering (it would filter it twice).
+    """
+    w0 = 2 * math.pi * f0
+
+    def torque(p, pos, vel, acc):
+        return -np.asarray(p)[:, :1] * resonance_highpass(acc, ctx.dt, f0, zeta)[None, :]
+
+    big = 10 * ctx.J + 1e-12
+    term = TorqueTerm("flexibility", ("J_load",), (-big,), (big,), torque, True)
+
+    def physical(P):
+        jl = P["flexibility.J_load"]
+        return {"J_load": jl, "f_load_hz": f0, "zeta": zeta, "stiffness": jl * w0 * w0, "damping": 2 * zeta * w0 * jl}
+
+    return _Form("flexibility", (term,), k=3, scanned=scanned, physical=physical,
+                 amplitude=("flexibility.J_load",), nonneg=("flexibility.J_load",),
+                 scan_value={"f_load_hz": f0, "zeta": zeta})
+
+
+def _resonance_scan(ctx: _Context, ev: _Evaluator, selected: list[_Form], current: _Scored):
+    """Load frequency and damping of ``_resonance_form`` by TRAINING residual: the current
+    model's residual projected on each grid point's column (J, B, offset re-matched), the
+    best positive J_load kept; f0 from the two-mass split to 1.5 f_c."""
+    s = current.fit.filtered(ev._apply(ev.train, selected, "train"))
+    r = current.fit.residual / s.channel_scale
+    q, _ = np.linalg.qr(np.column_stack([s.acc, s.vel, np.ones_like(s.vel)]))
+    r = r - q @ (q.T @ r)
+    grid = np.geomspace(max(0.02 * ctx.fc, ctx.f_split), 1.5 * ctx.fc, 24)
+    zetas = (0.01, 0.02, 0.04, 0.08, 0.15)
+    best = None
+    for f0 in grid:
+        for z in zetas:
+            y = -resonance_highpass(s.acc, s.dt, float(f0), z)
+            y = y - q @ (q.T @ y)
+            yy = float(y @ y)
+            if yy > 0 and float(r @ y) > 0 and (best is None or float(r @ y) ** 2 / yy > best[0]):
+                best = (float(r @ y) ** 2 / yy, float(f0), z)
+    if best is None:
+        raise DataError("no load resonance with a positive load inertia fits the training residual")
+    return _resonance_form(ctx, best[1], best[2], grid.size * len(zetas)), None
+
+
+def _flex_split(ev: _Evaluator, ctx: _Context) -> float:
+    """Lowest load frequency [Hz] of the flexibility evidence: 3x the speed loop's bandwidth
+    kp kt / (2 pi J) (``controller.speed.kp`` in A/(rad/s) on an ``i_q`` log; ``_two_mass_split``
+    leaves out kt: its split lies 1 / kt higher, above some benchmark compliances), the
+    two-mass split otherwise. Both are tried (``flexibility_evidence``), the better on training."""
+    meta = dict(ev.raw_train.meta or {})
+    try:
+        kp = float(meta["controller"]["speed"]["kp"]) * float(meta["motor"]["kt"])
+    except (KeyError, TypeError, ValueError):
+        return ctx.f_split
+    if not (math.isfinite(kp) and kp > 0 and ctx.J > 0):
+        return ctx.f_split
+    return float(min(max(3.0 * kp / (2 * math.pi * ctx.J), 0.03 * ctx.fc), 0.5 * ctx.fc))
+
+
+def _flex_inputs(ev: _Evaluator) -> dict | None:
+    """What the forward flexibility evidence needs: pos, i_q, u_q and motor.ke, kt in the log,
+    R, L of the winding (the current loop's re-matched ones, else the voltage equation's)."""
+    tr = ev.raw_train
+    motor = dict(dict(tr.meta or {}).get("motor") or {})
+    if not all(lg.has(c) for lg in (tr, ev.raw_held) for c in ("pos", "i_q", "u_q")) or \
+            motor.get("ke") is None or motor.get("kt") is None:
+        return None
+    if ev._flex_rl is None:
+        if ev.loop is not None:
+            R, L = ev.loop.R, ev.loop.L
+        else:
+            el = fit_inverse(tr).params
+            R, L = el.get("R", 0.0), el.get("L", 0.0)
+        ev._flex_rl = (R, L) if R > 0 and L > 0 else False
+    if ev._flex_rl is False:
+        return None
+    return {"R": ev._flex_rl[0], "L": ev._flex_rl[1], "ke": float(motor["ke"]), "kt": float(motor["kt"])}
+
+
+def _try_flexibility(ctx, ev, selected, current: _Scored, rule: SignificanceRule, notes: list):
+    """Flexibility judged on its evidence band (``tuning.flexibility``): the two-mass plant
+    predicting the band-passed motor position from the current rebuilt from u_q, vs the
+    rigid plant, on held-out data (this is the candidate's ``reduction``); F-test on the
+    training output error (Bonferroni by the grid); rho's interval excludes 0; the band's
+    inertia agrees with the inverse model's. The effort model then gets the compliance at
+    that f0, zeta (``_resonance_form``, J_load re-matched in the gap's band:
+    ``params.effort_reduction``)."""
+    if not ctx.J > 0:
+        return CandidateResult("flexibility", {}, None, None, False,
+                               reason=f"not identifiable: the matched inertia J = {ctx.J:.3g} is not positive"), \
+            None, None
+    if ev.flex is None:
+        inp = _flex_inputs(ev)
+        R, L, d = inp["R"], inp["L"], 0.0
+        # the current is rebuilt from the APPLIED voltage: a delay the voltage equation shows
+        # (the delay candidate's evidence: >= min_reduction held-out, >= MIN_DELAY_SAMPLES)
+        # is applied to u_q first, with that fit's R, L (a delayed voltage otherwise makes
+        # the rebuilt current lead the motion: measured 37 % "flexibility" on a delay log)
+        if ev.voltage_delay is None and _has_voltage_equation(ev.raw_train):
+            ev.voltage_delay = _voltage_delay(ev.raw_train, ev.raw_held, max(12 * ctx.dt_log, 3e-3)) or False
+        vd = ev.voltage_delay
+        if vd and vd.reduction >= rule.min_reduction and vd.delay >= MIN_DELAY_SAMPLES * ctx.dt_log \
+                and vd.R > 0 and vd.L > 0:
+            R, L, d = vd.R, vd.L, vd.delay
+        b = max(float(current.fit.params.get("B", 0.0)) / ctx.J, 0.0)
+        cols = [{c: _filled(lg.columns[c]) for c in ("pos", "i_q", "u_q")} for lg in (ev.raw_train, ev.raw_held)]
+        if d > 0:
+            for c in cols:
+                c["u_q"] = delay_signal(c["u_q"], [d], ctx.dt_log)[0]
+        ev.flex = flexibility_evidence(cols[0], cols[1], dt=ctx.dt_log, R=R, L=L, ke=inp["ke"],
+                                       kt=inp["kt"], b=b, f_split=(_flex_split(ev, ctx), ctx.f_split)) or False
+        ev.flex_delay = d
+    e = ev.flex
+    if e is False:
+        return CandidateResult("flexibility", {}, None, None, False, reason="not applicable: no band between the "
+                               "two-mass split and fs / 10, or too short for it"), None, None
+    red = e.reduction
+    p = min(1.0, f_test(e.rss_rigid, e.rss_flex, 3, e.n_eff, 4) * e.scanned)
+    ci_ok = None if e.rho_ci is None else bool(e.rho_ci[0] > 0.0)
+    need = max(rule.min_reduction, rule.min_reduction_flex)
+    reasons = []
+    if red < need:
+        reasons.append(f"held-out reduction {red:.1%} < {need:.0%} (output error, {e.band[0]:.4g}-{e.band[1]:.4g} Hz)")
+    if p >= rule.alpha:
+        reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (output error)")
+    if rule.require_ci and ci_ok is False:
+        reasons.append("J_load / J: 95 % interval includes 0")
+    if e.zeta >= 0.99 * ZETA_BOUNDS[1]:
+        reasons.append(f"damping ratio at its bound {ZETA_BOUNDS[1]:g}: a broad trend, not a resonance peak")
+    if not (e.J > 0 and J_RATIO[0] <= e.J / ctx.J <= J_RATIO[1]):
+        reasons.append(f"the band's inertia {e.J:.3g} disagrees with the matched J = {ctx.J:.3g} (factor > 2): "
+                       "the band is not a two-mass plant")
+    w0 = 2 * math.pi * e.f_load
+    jl = e.rho * e.J
+    params = {"J_load": jl, "J_frac": e.rho, "f_load_hz": e.f_load, "zeta": e.zeta, "stiffness": jl * w0 * w0,
+              "damping": 2 * e.zeta * w0 * jl, "J_band": e.J, "band_lo_hz": e.band[0], "band_hi_hz": e.band[1],
+              "voltage_delay": ev.flex_delay}
+    form = _resonance_form(ctx, e.f_load, e.zeta, e.scanned)
+    sc = ev.evaluate(selected + [form])
+    params["effort_reduction"] = 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else None
+    params["J_load_effort"] = sc.fit.params["flexibility.J_load"]
+    form = replace(form, physical=lambda P: dict(params))
+    return CandidateResult("flexibility", params, sc.rms_held, red, not reasons, p, ci_ok, "; ".join(reasons)), sc, form
+
+
 # --------------------------------------------------------------------------- fitting a model
 @dataclass
 class _Scored:
@@ -1027,6 +1185,9 @@ class _Evaluator:
     voltage_delay: object = None  # _VoltageDelay once computed (False: not computable)
     loop_design: _CommandLoop = None  # the loop with the datasheet R, L
     wide: object = None  # _WideEvidence once computed (False: not applicable)
+    flex: object = None  # FlexEvidence once computed (False: not computable)
+    _flex_rl: object = None  # (R, L) of the winding for the flexibility evidence (False: none)
+    flex_delay: float = 0.0  # voltage delay the flexibility evidence applied to u_q [s]
 
     def _apply(self, log: AxisLog, forms: Sequence[_Form], which: str) -> AxisLog:
         for f in sorted(forms, key=lambda f: not f.replaces_channel):
@@ -1191,6 +1352,10 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
         sc_fl = ev.evaluate(selected + [fl])
         # the better on TRAINING data (held-out is not used to choose)
         return (dz, sc_dz) if sc_dz.rss_train < sc_fl.rss_train else (fl, sc_fl)
+    if effect == "flexibility":  # without u_q: the exact resonance form in the gap's band (H18)
+        if not ctx.J > 0:
+            raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
+        return _resonance_scan(ctx, ev, selected, base)
     if effect in ("backlash", "flexibility"):
         if not ctx.J > 0:
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
@@ -1232,6 +1397,12 @@ def _try(effect, ctx, ev, selected, current: _Scored, rule: SignificanceRule, no
     """Fit one effect on top of ``selected``; return (CandidateResult, scored or None, form)."""
     if effect == "delay" and _has_voltage_equation(ev.raw_train):
         return _try_voltage_delay(ctx, ev, selected, current, rule, notes)
+    if effect == "flexibility" and _flex_inputs(ev) is not None:
+        try:
+            return _try_flexibility(ctx, ev, selected, current, rule, notes)
+        except (DataError, ParameterError, ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            notes.append(f"flexibility: not fitted on its evidence band ({exc})")
+            return CandidateResult(effect, {}, None, None, False, reason=f"not identifiable: {exc}"), None, None
     if effect == "cogging" and ev.raw_train.has("i_q") and ctx.joint_type == "revolute":
         try:
             return _try_wide_cogging(ctx, ev, selected, current, rule, notes)
@@ -1416,6 +1587,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
         by_frequency_after=gap_by_frequency(r1, ctx.dt), rounds=rounds,
         matched={"baseline": matched_base, "final": matched, "cutoff_hz": ctx.fc, "fits": ev.fits,
                  "rule": {"min_reduction": rule.min_reduction, "min_reduction_dynamic": rule.min_reduction_dynamic,
+                          "min_reduction_flex": rule.min_reduction_flex,
                           "alpha": rule.alpha, "require_ci": rule.require_ci}},
         notes=notes, t=s_held.t, pos=s_held.pos, residual_before=r0, residual_after=r1, regimes=split, dt=ctx.dt)
 

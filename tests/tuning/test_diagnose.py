@@ -285,3 +285,25 @@ def test_backlash_log_is_reported_as_backlash_not_flexibility():
     assert d.selected and d.selected[0] == "backlash"
     first = {c.effect: c for c in d.candidates}
     assert first["backlash"].reduction >= 0.20  # the significance rule's own 20 % for these forms
+
+
+@pytest.mark.slow
+def test_flexibility_above_the_gap_band_is_found_on_its_evidence_band():
+    import ast
+
+    from bench.gap_benchmark import make_log
+    # a 2 kHz benchmark log whose load resonance (106.3 Hz, zeta 0.095, J_load 4.2e-5) lies
+    # above the gap's band (~100 Hz): before H18 nothing was significant there (flexibility
+    # -0 % held-out: the integrated two-mass form); measured now: flexibility first, 44 %
+    # of the held-out output error removed on its band (19-200 Hz), f0 106.4 Hz
+    log = make_log("flexibility", np.random.default_rng(114))
+    d = diagnose(log, None, rng=np.random.default_rng(0))
+    assert d.selected[:1] == ["flexibility"]
+    fl = next(c for c in d.candidates if c.effect == "flexibility")
+    truth = ast.literal_eval(log.meta["source"].split("flexibility ", 1)[1])
+    f_true = math.sqrt(truth["stiffness"] / truth["J_load"]) / (2 * math.pi)
+    # f0 within 3 % (measured 0.1 %: the peak is the evidence), J_load within 20 % (measured
+    # 9 %: rho and J share the band's gain)
+    assert fl.params["f_load_hz"] == pytest.approx(f_true, rel=0.03)
+    assert fl.params["J_load"] == pytest.approx(truth["J_load"], rel=0.2)
+    assert fl.reduction >= 0.2 and fl.p_value < 1e-3 and fl.ci_ok

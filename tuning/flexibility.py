@@ -1,0 +1,317 @@
+"""Flexibility (gear compliance) evidence for the gap diagnosis (H18).
+
+A gear compliance makes the drive a two-mass system: the load ``J_load = rho J`` beyond
+a spring-damper (load frequency ``w0 = sqrt(k / J_load)``, damping ratio
+``zeta = c / (2 sqrt(k J_load))``). Seen from the motor it is LINEAR in the motion:
+
+* inverse form (effort from motion): the torque it adds to the rigid model is
+  ``J_load (H(s) - 1) a_m = -J_load s^2 / (s^2 + 2 zeta w0 s + w0^2) a_m``
+  (:func:`resonance_highpass`, applied exactly in the frequency domain);
+* forward form (motion from torque, B on the motor):
+  ``s (J s + B) theta_m = M(s) tau``,
+  ``M(s) = (s^2 + 2 zeta w0 s + w0^2) / ((1 - rho) s^2 + 2 zeta w0 s + w0^2)``:
+  1 below the anti-resonance w0, J / J_m above it, a notch at w0 and a peak at the
+  motor-side resonance w0 / sqrt(1 - rho).
+
+Why the evidence is forward (output error) and on its own channel (measured, H18,
+docs/diagnosis.md): a resonance of 40-250 Hz lies above the gap's band on the command
+channel (half the current loop's bandwidth) or at its edge, where the flexible load
+changes the rigid model's effort by ~(f / f0)^2 only. In a wider band, two noises hide it:
+
+1. the current MEASUREMENT noise: the drive's loop follows the measured current, so the
+   true current (the torque) differs from both the measured one and the reference replay
+   by the noise the loop reacts to. :func:`observed_current` rebuilds the true current from
+   the logged voltage (the R-L equation, zero-order hold, exact discretization) and takes
+   only its low-frequency part (below ``f_obs``) from the measured current;
+2. encoder quantization in the ACCELERATION regressor (errors in variables): an inverse
+   form fitted in a wide band prefers an inertia that falls with frequency (a "resonance")
+   on every effect-free log. Predicting the (band-passed) position from the torque puts
+   that noise in the output, where least squares is unbiased.
+
+:func:`flexibility_evidence` fits 1 / J (linear) and (f0, zeta, rho) (grid, then a bounded
+local refinement) on the training part's band and scores the rigid and the two-mass
+prediction on the held-out part with the training parameters. Bands: low edge half the
+lowest load frequency searched (two candidates), upper edge fs / 10 or fs / 5; the band
+whose two-mass plant removes the largest share of the TRAINING output error is kept.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numba import njit
+from scipy import optimize, signal, stats
+
+EVIDENCE_BANDS = (1 / 10, 1 / 5)  # upper edges of the evidence band [fraction of the sample rate]
+ZETAS = (0.01, 0.02, 0.04, 0.08, 0.15)  # grid of damping ratios [-] (gear compliances: lightly damped)
+RHOS = (0.1, 0.2, 0.3, 0.45, 0.6, 0.75)  # grid of J_load / J [-]
+N_FREQ = 20  # load frequencies on the grid (geometric)
+ZETA_BOUNDS = (0.005, 0.3)
+RHO_BOUNDS = (0.02, 0.9)
+OBS_FRACTION = 0.1  # crossover of the rebuilt current to the measured one [fraction of the band's low edge]
+MIN_PERIODS = 9  # each part spans >= 9 periods of the band's low edge (4.5 are its transients, dropped)
+J_RATIO = (0.5, 2.0)  # the band's rigid inertia must agree with the inverse model's within this factor
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.einsum("i,i->", a, b))  # no BLAS threads (the machine is shared)
+
+
+@njit(cache=True)
+def _winding_current(u, w, i0, dt, R, L, Ke):
+    """i[k+1] = a i[k] + b (u[k] - Ke w[k]): the R-L winding under a held voltage (exact)."""
+    n = u.size
+    out = np.empty(n)
+    a = math.exp(-R * dt / L)
+    b = (1.0 - a) / R
+    i = i0
+    for k in range(n):
+        out[k] = i
+        i = a * i + b * (u[k] - Ke * w[k])
+    return out
+
+
+def observed_current(pos: np.ndarray, i_q: np.ndarray, u_q: np.ndarray, dt: float, R: float, L: float,
+                     ke: float, f_obs: float) -> np.ndarray:
+    """The motor's true current [A]: from its voltage, from the measurement below ``f_obs``.
+
+    A complementary pair: the R-L winding driven by the logged voltage (zero-order hold,
+    exact discretization; no measurement noise, but R and Ke errors at low frequency)
+    plus the measured current's difference to it, low-passed at ``f_obs`` (zero phase).
+
+    Args:
+        pos: Motor position [rad] (back-EMF speed: its difference over each sample,
+            filtered at fs / 10 against encoder quantization; the first and last ~20
+            samples carry the filter's edge).
+        i_q: Measured current [A]. u_q: Commanded (= applied) voltage [V], held over each sample.
+        dt: Sample time [s]. R [ohm], L [H], ke [V s/rad]: the winding.
+        f_obs: Crossover [Hz] (0: the winding's current alone).
+    """
+    pf = signal.sosfiltfilt(signal.butter(4, 0.2, output="sos"), np.asarray(pos, dtype=float))
+    w = np.empty_like(pf)
+    w[:-1] = np.diff(pf) / dt  # mean speed over [t_k, t_k+1): what the held voltage works against
+    w[-1] = w[-2]
+    i_q = np.asarray(i_q, dtype=float)
+    i_u = _winding_current(np.ascontiguousarray(u_q, dtype=float), w, float(i_q[0]), float(dt), float(R),
+                           float(L), float(ke))
+    if f_obs <= 0:
+        return i_u
+    return i_u + signal.sosfiltfilt(signal.butter(2, 2.0 * f_obs * dt, output="sos"), i_q - i_u)
+
+
+def resonance_highpass(x: np.ndarray, dt: float, f0: float, zeta: float) -> np.ndarray:
+    """``s^2 / (s^2 + 2 zeta w0 s + w0^2)`` applied to a sampled, band-limited signal.
+
+    Exact on the frequency grid (FFT), not a discretization: the response of the
+    continuous filter at the samples. The ends are continued linearly (the filter's double
+    zero at DC gives 0 for a ramp) over 8 decay times 1 / (zeta w0) to keep the circular
+    wrap-around out, so the load starts in the steady state of the first samples' ramp.
+
+    Args:
+        x: Signal [T] (any unit). dt: Sample time [s]. f0: Load frequency [Hz]. zeta: Damping ratio [-].
+    """
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    w = 2.0 * math.pi * f0
+    pad = int(min(max(8.0 / (zeta * w * dt), 64), 20 * n))
+    k = max(1, min(8, n // 2))
+    left = x[0] + (x[k] - x[0]) / k * np.arange(-pad, 0)
+    right = x[-1] + (x[-1] - x[-1 - k]) / k * np.arange(1, pad + 1)
+    z = np.concatenate([left, x, right])
+    z = z - np.linspace(z[0], z[-1], z.size)  # a ramp the filter removes anyway: no jump at the wrap
+    N = 1 << int(math.ceil(math.log2(z.size)))
+    s = 2j * math.pi * np.fft.rfftfreq(N, dt)
+    y = np.fft.irfft(np.fft.rfft(z, N) * (s * s / (s * s + 2 * zeta * w * s + w * w)), N)
+    return y[pad:pad + n]
+
+
+class _Band:
+    """One part (training or held-out) in the evidence band, ready for fast predictions.
+
+    Position and torque are band-passed [f_lo, f_hi] (zero phase, both the same), decimated
+    to 4 f_hi; the output-error weighting 1 / (s + a)^2 (a = 2 pi f_lo) turns the motion
+    side into s (s + b) / (s + a)^2 theta (b = B / J: the viscous term) and the torque side
+    into M(s) tau / (s + a)^2: both stable and causal, applied by FFT on zero-padded
+    signals; the first 3 / a seconds (their start-up) are dropped.
+    """
+
+    def __init__(self, pos, tau, dt, f_lo, f_hi, b):
+        hp = signal.butter(4, 2 * f_lo * dt, "highpass", output="sos")
+        lp = signal.butter(4, min(2 * f_hi * dt, 0.95), output="sos")
+        x = signal.sosfiltfilt(lp, signal.sosfiltfilt(hp, np.vstack([pos, tau]), axis=-1), axis=-1)
+        m = max(1, int(math.floor(1.0 / (4.0 * f_hi * dt) + 1e-3)))
+        edge = int(math.ceil(2.0 / (f_lo * dt)))  # the band-pass's transients
+        x = x[:, edge:x.shape[1] - edge:m]
+        self.dt = dt * m
+        n = x.shape[1]
+        a = 2 * math.pi * f_lo
+        self.n, self.N = n, 1 << int(math.ceil(math.log2(n + 8.0 / (a * self.dt) + 16)))
+        self.s = 2j * math.pi * np.fft.rfftfreq(self.N, self.dt)
+        self.keep = slice(min(int(math.ceil(3.0 / (a * self.dt))), n // 2), n)
+        self.tau_f = np.fft.rfft(x[1], self.N) / (self.s + a) ** 2
+        y = np.fft.irfft(self.s * (self.s + b) / (self.s + a) ** 2 * np.fft.rfft(x[0], self.N), self.N)
+        self.y = y[:n][self.keep]
+
+    def q(self, f0: float, zeta: float, rho: float) -> np.ndarray:
+        """Predicted output per unit 1 / J (rho = 0: the rigid model)."""
+        if rho == 0.0:
+            return np.fft.irfft(self.tau_f, self.N)[:self.n][self.keep]
+        w = 2 * math.pi * f0
+        s = self.s
+        m = (s * s + 2 * zeta * w * s + w * w) / ((1 - rho) * s * s + 2 * zeta * w * s + w * w)
+        return np.fft.irfft(m * self.tau_f, self.N)[:self.n][self.keep]
+
+
+@dataclass(frozen=True)
+class FlexEvidence:
+    """The two-mass plant fitted in the evidence band (forward, output error).
+
+    Attributes:
+        f_load: Load frequency sqrt(k / J_load) [Hz]. zeta: Damping ratio [-].
+        rho: J_load / J [-]; rho_ci: its 95 % interval (None if not computable).
+        J: Total inertia the band sees [kg m^2]; J_rigid: the rigid model's in the band.
+        band: (f_lo, f_hi) [Hz].
+        rss_rigid, rss_flex: Training residual sums of squares [rad^2, weighted].
+        n_eff: Effective independent training samples (N * 2 (f_hi - f_lo) / fs).
+        rms_rigid, rms_flex: Held-out rms of the output error [rad, weighted].
+        scanned: Grid points tried (Bonferroni factor).
+    """
+
+    f_load: float
+    zeta: float
+    rho: float
+    rho_ci: tuple | None
+    J: float
+    J_rigid: float
+    band: tuple
+    rss_rigid: float
+    rss_flex: float
+    n_eff: float
+    rms_rigid: float
+    rms_flex: float
+    scanned: int
+
+    @property
+    def reduction(self) -> float:
+        """Held-out reduction of the output error by the two-mass plant [-]."""
+        return 1.0 - self.rms_flex / self.rms_rigid if self.rms_rigid > 0 else 0.0
+
+
+def flexibility_evidence(train: dict, held: dict, *, dt: float, R: float, L: float, ke: float, kt: float,
+                         b: float, f_split, band=EVIDENCE_BANDS) -> FlexEvidence | None:
+    """Fit the two-mass plant on the training part's evidence band, score it on the held-out part.
+
+    Args:
+        train, held: Columns ``pos`` [rad], ``i_q`` [A], ``u_q`` [V] at the log rate.
+        dt: Sample time [s]. R [ohm], L [H], ke [V s/rad], kt [N m/A]: the drive.
+        b: B / J of the rigid model [1/s].
+        f_split: Lowest load frequency searched [Hz] (below it: a play, not a compliance);
+            the band starts at half of it (or at ``MIN_PERIODS`` / the shorter part's
+            duration). Several values: each gives a band, the one whose two-mass plant
+            removes the largest share of its TRAINING output error is kept (the grid count,
+            the Bonferroni factor, is multiplied by their number).
+        band: Upper edge of the band [fraction of the sample rate]; several: each with
+            each f_split, the best on training as above (a resonance near fs / 10 needs fs / 5,
+            a lower one gains by the narrower band's lower noise).
+
+    Returns:
+        FlexEvidence, or None if no band is usable: f_split at or above its upper edge, or
+        the parts too short for a low edge below f_split (``MIN_PERIODS``).
+    """
+    splits = sorted({float(f) for f in np.atleast_1d(f_split)})
+    bands = sorted({float(x) for x in np.atleast_1d(band)})
+    found = [e for e in (_evidence_on_band(train, held, dt, R, L, ke, kt, b, f, x) for f in splits for x in bands)
+             if e is not None]
+    if not found:
+        return None
+    best = min(found, key=lambda e: e.rss_flex / e.rss_rigid if e.rss_rigid > 0 else 1.0)
+    return replace(best, scanned=best.scanned * len(splits) * len(bands))
+
+
+def _evidence_on_band(train, held, dt, R, L, ke, kt, b, f_split, band) -> FlexEvidence | None:
+    f_hi = band / dt
+    # the band's low edge: half the split, but the shorter part must span MIN_PERIODS of it
+    f_lo = max(0.5 * f_split, MIN_PERIODS / (dt * min(np.asarray(c["pos"]).size for c in (train, held))))
+    if not (0 < f_split < f_hi and f_lo < f_split):
+        return None
+    parts = []
+    for cols in (train, held):
+        tau = kt * observed_current(cols["pos"], cols["i_q"], cols["u_q"], dt, R, L, ke, OBS_FRACTION * f_lo)
+        parts.append(_Band(np.asarray(cols["pos"], dtype=float), tau, dt, f_lo, f_hi, b))
+    tr, he = parts
+    y = tr.y
+
+    def solve(q):
+        qq = _dot(q, q)
+        c = _dot(q, y) / qq if qq > 0 else 0.0
+        return c, y - c * q
+
+    q0 = tr.q(0.0, 0.0, 0.0)
+    c0, r0 = solve(q0)
+    rss0 = _dot(r0, r0)
+    best = None
+    grid = np.geomspace(f_split, f_hi, N_FREQ)
+    for f0 in grid:
+        for z in ZETAS:
+            for rho in RHOS:
+                c, r = solve(tr.q(f0, z, rho))
+                rss = _dot(r, r)
+                if best is None or rss < best[0]:
+                    best = (rss, f0, z, rho)
+    lo = np.array([math.log(f_split), math.log(ZETA_BOUNDS[0]), RHO_BOUNDS[0]])
+    hi = np.array([math.log(f_hi), math.log(ZETA_BOUNDS[1]), RHO_BOUNDS[1]])
+
+    def resid(v):
+        return solve(tr.q(math.exp(v[0]), math.exp(v[1]), v[2]))[1]
+
+    v0 = np.clip(np.array([math.log(best[1]), math.log(best[2]), best[3]]), lo, hi)
+    try:
+        v = optimize.least_squares(resid, v0, bounds=(lo, hi), method="trf", max_nfev=60).x
+    except (ValueError, np.linalg.LinAlgError):
+        v = v0
+    f0, z, rho = math.exp(v[0]), math.exp(v[1]), float(v[2])
+    q1 = tr.q(f0, z, rho)
+    c1, r1 = solve(q1)
+    rss1 = _dot(r1, r1)
+    if rss1 > best[0]:  # the refinement must not lose the grid's optimum
+        f0, z, rho = best[1], best[2], best[3]
+        q1 = tr.q(f0, z, rho)
+        c1, r1 = solve(q1)
+        rss1 = best[0]
+    n_eff = y.size * min(1.0, 2.0 * (f_hi - f_lo) * tr.dt)
+    rho_ci = _rho_interval(tr, y, c1, f0, z, rho, rss1, n_eff)
+    rms0 = math.sqrt(np.mean((he.y - c0 * he.q(0.0, 0.0, 0.0)) ** 2))
+    rms1 = math.sqrt(np.mean((he.y - c1 * he.q(f0, z, rho)) ** 2))
+    return FlexEvidence(f0, z, rho, rho_ci, 1.0 / c1 if c1 != 0 else math.inf, 1.0 / c0 if c0 != 0 else math.inf,
+                        (f_lo, f_hi), rss0, rss1, n_eff, rms0, rms1, grid.size * len(ZETAS) * len(RHOS))
+
+
+def _rho_interval(tr: _Band, y, c, f0, z, rho, rss, n_eff):
+    """95 % interval of rho from the Jacobian of the output error in (1/J, f0, zeta, rho),
+    the covariance inflated by N / N_eff (band-limited residuals are correlated)."""
+    x = np.array([c, f0, z, rho])
+    step = np.array([1e-4 * abs(c) + 1e-300, 1e-4 * f0, 1e-4 * z, 1e-4])
+
+    def model(p):
+        return p[0] * tr.q(p[1], p[2], p[3])
+
+    base = model(x)
+    jac = np.empty((y.size, 4))
+    for j in range(4):
+        p = x.copy()
+        p[j] += step[j]
+        jac[:, j] = (model(p) - base) / step[j]
+    dof = n_eff - 4
+    if dof <= 1:
+        return None
+    try:
+        cov = np.linalg.inv(jac.T @ jac) * (rss / (y.size - 4)) * (y.size / n_eff)
+    except np.linalg.LinAlgError:
+        return None
+    sd = math.sqrt(cov[3, 3]) if cov[3, 3] > 0 else math.nan
+    if not math.isfinite(sd):
+        return None
+    t = float(stats.t.ppf(0.975, dof))
+    return (rho - t * sd, rho + t * sd)
