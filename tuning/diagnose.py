@@ -112,9 +112,9 @@ class SignificanceRule:
             it removed up to 15 % of the gap (seeds 5, 47), real compliances 16-66 %.
         min_reduction_flex: Least held-out reduction of the flexibility evidence (the
             two-mass plant's output error on its band, ``tuning.flexibility``, H18) [-]: on
-            42 effect-free benchmark logs it removed at most 1.5 %, on other effects' logs
-            that pass its physical checks at most 7 %; true compliances 5-91 % (seeds 47,
-            83, 100-115, 400-429).
+            42 effect-free benchmark logs it removed at most 2.1 %, on 80 other effects'
+            logs that pass its physical checks at most 2.8 %; true compliances -1..91 %
+            (seeds 47, 83, 400-429, docs/diagnosis.md).
     """
 
     min_reduction: float = 0.05

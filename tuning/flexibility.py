@@ -52,11 +52,11 @@ ZETA_BOUNDS = (0.005, 0.3)
 RHO_BOUNDS = (0.02, 0.9)
 OBS_FRACTION = 0.1  # crossover of the rebuilt current to the measured one [fraction of the band's low edge]
 MIN_PERIODS = 9  # each part spans >= 9 periods of the band's low edge (4.5 are its transients, dropped)
-J_RATIO = (0.5, 2.0)  # the band's rigid inertia must agree with the inverse model's within this factor
+J_RATIO = (0.5, 2.0)  # the two-mass fit's total inertia must agree with the inverse model's J within this
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.einsum("i,i->", a, b))  # no BLAS threads (the machine is shared)
+    return float(np.einsum("i,i->", a, b))  # einsum: no BLAS threads (two BLAS dots took ~20 ms under load here)
 
 
 @njit(cache=True)
