@@ -26,10 +26,14 @@ Pipeline (``diagnose``):
    - ``gravity``: ``Gravity`` on the link angle (``pos / gear_ratio`` for motor-side
      motion), m g r and phase linear (as cosine and sine coefficients); with ``q2``,
      ``q3`` logged on axis 2 or 3: cos / sin of q2 and q2 + q3 (``_pose_gravity``);
-   - ``flexibility``: the two-mass spring form of ``effect_torque`` (load side integrated
-     from the measured motor motion; PSO), load frequency above 3x the speed loop's
-     bandwidth (``_two_mass_split``); ``backlash``: the same form below it (a load
-     floating in a play, coupled in the mean) or a reversal-localized dead zone
+   - ``flexibility``: with ``u_q`` logged, judged on its own band (``tuning.flexibility``,
+     H18): the two-mass plant predicting the band-passed motor position from the current
+     rebuilt from u_q (output error), then added to the effort model as the exact
+     resonance term -J_load s^2 / (s^2 + 2 zeta w0 s + w0^2) acc (``_resonance_form``);
+     without u_q that term scanned in the gap's band, load frequency above 3x the speed
+     loop's bandwidth (``_two_mass_split``); ``backlash``: the two-mass spring form of
+     ``effect_torque`` (load side integrated from the measured motor motion; PSO) below
+     it (a load floating in a play, coupled in the mean) or a reversal-localized dead zone
      (``_dead_zone_basis``, linear, width scanned), the better on training data;
    - ``delay``: with ``u_q``, ``i_q`` and ``motor.ke``, chosen and judged on the voltage
      equation (``_VoltageDelay``) and replayed in the current loop; otherwise the effort
