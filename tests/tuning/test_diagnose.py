@@ -271,13 +271,13 @@ def test_backlash_play_width_and_load_inertia_on_a_benchmark_log():
     # the third log of generator seed 11 (2 kHz): play 0.1186 rad, J_load 1.98e-4 kg m^2.
     # Before the play form (dead zone from each reversal + the two-mass form below the
     # split) backlash scored -27 % held-out (missed); the play form integrated at the log
-    # rate finds it (measured 71-79 % held-out, width 1.00-1.04x, J_load 0.92-0.95x).
+    # rate finds it (measured 71-80 % held-out, width 0.98-1.04x, J_load 0.92-0.95x).
     rng = np.random.default_rng(11)
     log = [make_log("backlash", rng) for _ in range(3)][-1]
     d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("backlash", "flexibility"))
     assert d.selected[:1] == ["backlash"]
     bl = next(c for c in d.candidates if c.effect == "backlash")
-    assert bl.reduction >= 0.5  # well above the 20 % rule (measured 71-79 %)
+    assert bl.reduction >= 0.5  # well above the 20 % rule (measured 71-80 %)
     # physical parameters within 15 %: the width grid is refined to 1 % and J_load is linear,
     # the rest is encoder quantization, current noise and the impacts' sub-sample timing
     assert bl.params["width"] == pytest.approx(0.11858, rel=0.15)
