@@ -340,8 +340,8 @@ class _CommandLoop:
                warmup: AxisLog | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(current, voltage) of the loop driven by the log's i_q_ref [A, V].
 
-        ``warmup``: the samples that directly precede ``log`` in time (the training part of
-        a time split): the loop is replayed over them first, so its integrator and current
+        ``warmup``: the samples that directly precede ``log`` in time (the other part of a
+        time split): the loop is replayed over them first, so its integrator and current
         enter ``log`` in the state the drive had. A cold start leaves the integrator at 0:
         while the voltage is clamped (conditional integration) it stays wrong for the whole
         clamped stretch (measured: 1.69 A rms replay error cold vs 0.007 A warm, on a
@@ -412,11 +412,12 @@ def _command_view(log: AxisLog, loop: _CommandLoop, u_max: float | None = None, 
 
 
 def _stable_views(train: AxisLog, held: AxisLog, loop: _CommandLoop, loop_h: _CommandLoop,
-                  warmup: AxisLog | None = None):
+                  warmups: dict | None = None):
     """Command views of both logs, or None if a replay is unstable (non-finite or > 10x the reference).
-    ``warmup``: what precedes ``held`` in time (``_CommandLoop.replay``)."""
+    ``warmups``: {"train", "held"}: what precedes each in time (``_CommandLoop.replay``)."""
     out = []
-    for log, lp, warm in ((train, loop, None), (held, loop_h, warmup)):
+    warmups = warmups or {}
+    for log, lp, warm in ((train, loop, warmups.get("train")), (held, loop_h, warmups.get("held"))):
         i = lp.replay(log, warmup=warm)[0]
         scale = float(np.nanmax(np.abs(log.columns["i_q_ref"]))) + 1e-9
         if not (np.all(np.isfinite(i)) and np.max(np.abs(i)) < 10 * scale):
@@ -755,7 +756,7 @@ def _command_delay_form(ev: _Evaluator, d: float, scanned: int, loop: _CommandLo
     loop = ev.loop.rematched(ev.raw_train, d) if loop is None else loop
     views = {}
     for which, raw in (("train", ev.raw_train), ("held", ev.raw_held)):
-        i = loop.replay(raw, None, d, ev.held_warmup if which == "held" else None)[0]
+        i = loop.replay(raw, None, d, ev.warmups.get(which))[0]
         scale = float(np.nanmax(np.abs(raw.columns["i_q_ref"]))) + 1e-9
         if not (np.all(np.isfinite(i)) and np.max(np.abs(i)) < 10 * scale):
             return None  # this delay makes the logged (stable) current loop unstable: not a candidate
@@ -775,8 +776,8 @@ def _voltage_saturation_form(ev: _Evaluator, u_max: float, scanned: int) -> _For
     """Command channel: the nominal current loop replayed with its voltage clipped at u_max."""
     views = {}
     for which, raw in (("train", ev.raw_train), ("held", ev.raw_held)):
-        warm = ev.held_warmup if which == "held" else None
-        views[which] = decimate_log(_command_view(raw, ev.loop, u_max, warmup=warm), ev.cutoff_hz)[0].columns["i_q"]
+        views[which] = decimate_log(_command_view(raw, ev.loop, u_max, warmup=ev.warmups.get(which)),
+                                    ev.cutoff_hz)[0].columns["i_q"]
 
     def transform(log: AxisLog, which: str) -> AxisLog:
         return _with_channel(log, "i_q", views[which])
@@ -1059,7 +1060,7 @@ class _Evaluator:
     voltage_delay: object = None  # _VoltageDelay once computed (False: not computable)
     loop_design: _CommandLoop = None  # the loop with the datasheet R, L
     wide: object = None  # _WideEvidence once computed (False: not applicable)
-    held_warmup: AxisLog = None  # the raw samples just before raw_held (time split), for replays
+    warmups: dict = {}  # {"train", "held"}: the raw samples just before each part (time split), for replays
 
     def _apply(self, log: AxisLog, forms: Sequence[_Form], which: str) -> AxisLog:
         for f in sorted(forms, key=lambda f: not f.replaces_channel):
@@ -1192,7 +1193,13 @@ def _ci_text(ci) -> str:
     return "[n/a]" if ci is None else f"[{ci[0]:.4g}, {ci[1]:.4g}]"
 
 
-def _stationarity(base: _Scored, ev: _Evaluator) -> dict:
+def _flipped(s):
+    """A filtered log's t, vel, acc, measured in reversed time (t -> -t), for ``_level_change``."""
+    from types import SimpleNamespace
+    return SimpleNamespace(t=-s.t[::-1], vel=s.vel[::-1], acc=s.acc[::-1], measured=s.measured[::-1])
+
+
+def _stationarity(base: _Scored, ev: _Evaluator, reverse: bool = False) -> dict:
     """Do the training and held-out parts come from the same plant?
 
     ``_level_change`` on the residual of J, B, offset fitted on training, on the MEASURED
@@ -1208,7 +1215,13 @@ def _stationarity(base: _Scored, ev: _Evaluator) -> dict:
     fit = fit_inverse(tr, cutoff_hz=ev.cutoff_hz)
     s_tr, s_he = fit.filtered(tr), fit.filtered(he)
     r_he = s_he.measured - fit.predict_filtered(s_he)
-    lc = _level_change(s_tr, fit.residual, s_he, r_he, _rms(np.concatenate([s_tr.measured, s_he.measured])))
+    scale = _rms(np.concatenate([s_tr.measured, s_he.measured]))
+    if reverse:  # the held-out part came first: the same test in reversed time
+        lc = _level_change(_flipped(s_tr), fit.residual[::-1], _flipped(s_he), r_he[::-1], scale)
+        if lc["t_change"] is not None:
+            lc["t_change"] = -lc["t_change"]
+    else:
+        lc = _level_change(s_tr, fit.residual, s_he, r_he, scale)
     same = not (lc["rise"] >= STATIONARITY_RATIO and lc["excess"] >= STATIONARITY_EXCESS)
     out = {"same_plant": same, "channel": s_tr.channel, "level_change": lc,
            "rule": {"windows": STATIONARITY_WINDOWS, "min_training_windows_after": STATIONARITY_MIN_AFTER,
@@ -1259,6 +1272,39 @@ def check_suitable(log: AxisLog, what: str = "log") -> None:
 
 
 # --------------------------------------------------------------------------- the diagnosis
+def _reversals(log: AxisLog, v_scale: float) -> int:
+    """Speed reversals of a log: sign changes between excursions beyond 5 % of v_scale."""
+    v = filtered_motion(log).vel
+    sg = np.sign(v[np.abs(v) > 0.05 * v_scale])
+    return int(np.sum(sg[1:] != sg[:-1]))
+
+
+def _time_split(log: AxisLog, holdout: float) -> tuple[AxisLog, AxisLog, str, bool]:
+    """(train, held, validation text, held_first): the last ``holdout`` of the log held out,
+    or the FIRST when the first part has no speed reversal and the rest does.
+
+    Friction changes sign with the speed: on a training part that never reverses it is
+    collinear with the offset (tau_c sign(v) = const), its fit is arbitrary and fails on a
+    held-out part that reverses (development log: Coulomb -197 % held-out, the log missed).
+    The choice uses the motion only (never the gap).
+    """
+    train, held = log.split(1.0 - holdout)
+    v_scale = float(np.percentile(np.abs(filtered_motion(log).vel), 99))
+    last = (train, held, f"time split: the last {holdout:.0%} of the log (t >= {held.t[0]:.6g} s) held out; "
+            f"fitted on the first {1 - holdout:.0%}", False)
+    try:
+        if _reversals(train, v_scale) > 0 or _reversals(held, v_scale) == 0:
+            return last
+        held2, train2 = log.split(holdout)
+        if _reversals(train2, v_scale) == 0:
+            return last
+    except (DataError, ParameterError):  # a part too short for the filter: keep the default
+        return last
+    return (train2, held2, f"time split: the first {holdout:.0%} of the log (t < {train2.t[0]:.6g} s) held out; "
+            f"fitted on the last {1 - holdout:.0%} (the first {1 - holdout:.0%} has no speed reversal, the rest "
+            "has: friction's sign change is identifiable only where the speed reverses)", True)
+
+
 def _scan(ev: _Evaluator, selected: list[_Form], forms: list[_Form]) -> tuple[_Form, _Scored]:
     """Best of a grid of linear forms by TRAINING residual (the held-out part is not used to choose)."""
     best = None
@@ -1285,7 +1331,7 @@ def _voltage_saturation_scan(ev: _Evaluator, selected: list[_Form]) -> tuple[_Fo
     left a 25 V limit at 64 rad/s, 89 % of the held-out part at the limit, with no headroom:
     held-out -115 %, a seed-83 benchmark log). Bonferroni factor: the grid's size.
     """
-    u_peak = float(np.max(np.abs(ev.loop.replay(ev.raw_train)[1])))
+    u_peak = float(np.max(np.abs(ev.loop.replay(ev.raw_train, warmup=ev.warmups.get("train"))[1])))
     grid = u_peak * np.array([0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95])
     if ev.raw_train.has("u_q"):
         u_log = float(np.nanmax(np.abs(ev.raw_train.columns["u_q"])))
@@ -1423,6 +1469,27 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
     raise ParameterError(f"effect {effect!r} unknown; valid options: {', '.join(EFFECT_NAMES)}")
 
 
+FRICTION_FORMS = ("coulomb_friction", "stribeck_friction")
+
+
+def _friction_choice(winners: list) -> tuple:
+    """The effect forward selection keeps: the significant one with the largest held-out
+    reduction, except between the two friction forms. Coulomb and Stribeck friction are two
+    shapes of one friction curve (a constant level vs one decaying with speed); when both
+    are significant, the one that fits the TRAINING part better goes first: their held-out
+    reductions differ by how the curve extrapolates to the held-out part's speeds, the
+    training fit by its shape. Measured on 57 development logs (seeds 5-83): the smaller
+    training rss names the hidden friction in 56, the larger held-out reduction in 54
+    (a Stribeck log whose held-out part stood still half the time went to Coulomb)."""
+    top = winners[0]
+    if top[0].effect in FRICTION_FORMS:
+        other = next((w for w in winners[1:] if w[0].effect in FRICTION_FORMS), None)
+        if other is not None and other[1] is not None and top[1] is not None \
+                and other[1].rss_train < top[1].rss_train:
+            return other
+    return top
+
+
 def _try(effect, ctx, ev, selected, current: _Scored, rule: SignificanceRule, notes: list):
     """Fit one effect on top of ``selected``; return (CandidateResult, scored or None, form)."""
     if effect == "delay" and _has_voltage_equation(ev.raw_train):
@@ -1498,10 +1565,9 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
     check_range("diagnose", "band", band, 0.02, 0.2)
     check_suitable(log, "log")
     notes: list[str] = []
+    held_first = False
     if validate is None:
-        train, held = log.split(1.0 - holdout)
-        validation = (f"time split: the last {holdout:.0%} of the log "
-                      f"(t >= {held.t[0]:.6g} s) held out; fitted on the first {1 - holdout:.0%}")
+        train, held, validation, held_first = _time_split(log, holdout)
     else:
         check_suitable(validate, "validation log")
         train, held = log, validate
@@ -1510,7 +1576,9 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
     dt_log = float(np.median(np.diff(train.t)))
     fc = band / dt_log  # the band the gap is measured in: default fs / 20 (the inverse model's)
     orig_train, orig_held = train, held
-    warmup = train if validate is None else None  # a time split: held-out replays continue from training
+    # a time split: each part's replays continue from the part before it
+    warmups = {"train": held if held_first else None, "held": None if held_first else train} \
+        if validate is None else {}
     loop, why = command_loop(train)
     loop_h = command_loop(held)[0] if loop is not None else None
     loop_design = loop  # datasheet R, L (L sets the current loop's design bandwidth)
@@ -1518,7 +1586,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
     if loop is not None and loop_h is not None and train.has("u_q") and train.has("i_q"):
         # re-match R, L of the current loop: the inverse model's voltage equation on training
         m = loop.rematched(train)
-        views = _stable_views(train, held, m, replace(loop_h, R=m.R, L=m.L), warmup)
+        views = _stable_views(train, held, m, replace(loop_h, R=m.R, L=m.L), warmups)
         if views is not None:
             loop, loop_h = m, replace(loop_h, R=m.R, L=m.L)
             notes.append(f"current loop re-matched from u_q: R = {m.R:.4g} ohm, L = {m.L:.4g} H")
@@ -1526,7 +1594,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
             notes.append(f"current loop re-matched from u_q (R = {m.R:.4g} ohm, L = {m.L:.4g} H) replays unstable: "
                          "nominal R, L kept")
     if loop is not None and loop_h is not None and views is None:
-        views = _stable_views(train, held, loop, loop_h, warmup)
+        views = _stable_views(train, held, loop, loop_h, warmups)
         if views is None:
             notes.append("the nominal current loop replays unstable: the gap is measured on i_q instead")
             loop = None
@@ -1556,7 +1624,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
         notes.append(f"fitted and scored on the {fc:.4g} Hz band, decimated by {m_tr} (training) / {m_h} (held-out)")
     ev = _Evaluator(train, held, rng, particles=particles, iterations=iterations, cutoff_hz=fc)
     ev.raw_train, ev.raw_held, ev.loop, ev.loop_design = orig_train, orig_held, loop, loop_design
-    ev.held_warmup = warmup
+    ev.warmups = warmups
     base = ev.evaluate([])
     ctx = replace(_context(train, base.fit, dt_log), passes=2 if m_tr > 1 else 1)
     s_held = base.fit.filtered(held)
@@ -1564,7 +1632,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
     measured_rms = _rms(s_held.measured)
 
     try:
-        stationarity = _stationarity(base, ev)
+        stationarity = _stationarity(base, ev, reverse=held_first)
     except (DataError, ParameterError, ValueError) as exc:
         stationarity = {"same_plant": None, "reason": f"not checked: {exc}"}
     changed = ""
@@ -1602,7 +1670,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
             break
         if not winners:
             break
-        res, sc, form = winners[0]
+        res, sc, form = _friction_choice(winners)
         selected.append(form)
         sel_names.append(res.effect)
         current = sc

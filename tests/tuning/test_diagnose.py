@@ -370,3 +370,23 @@ def test_delay_found_where_inductance_is_barely_excited():
     # the voltage equation's grid + bounded refinement (0.02 sample): within 0.1 sample of
     # the true 0.583 ms at 4 kHz (measured 0.584 ms)
     assert c.params["delay"] == pytest.approx(0.583e-3, abs=0.1 * 2.5e-4)
+
+
+@pytest.mark.slow
+def test_friction_forms_are_ranked_by_their_training_fit():
+    from bench.gap_benchmark import make_log
+    # the 6th log of `gap_benchmark.py --seed 47 --per-effect 3` (a development seed), from the
+    # generator's recorded state: Stribeck friction tau_s 0.152 N m, v_s 14.3 rad/s, exponential;
+    # its held-out part stands still half the time. Both friction forms are significant;
+    # Stribeck fits training 3.3x better (rss), Coulomb extrapolates to the standstill better
+    # (54 % vs 46 % held-out): ranked by held-out reduction it was reported as Coulomb.
+    rng = np.random.default_rng()
+    rng.bit_generator.state = {"bit_generator": "PCG64", "state": {
+        "state": 327819339816821460289551725575615295142, "inc": 335126774553957544239705392126533740537},
+        "has_uint32": 0, "uinteger": 1432131079}
+    log = make_log("stribeck_friction", rng)
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("coulomb_friction", "stribeck_friction"))
+    first = {c.effect: c for c in d.candidates}
+    assert first["coulomb_friction"].significant and first["stribeck_friction"].significant
+    assert first["coulomb_friction"].reduction > first["stribeck_friction"].reduction  # held-out favours Coulomb
+    assert d.selected[:1] == ["stribeck_friction"]
