@@ -110,12 +110,17 @@ class SignificanceRule:
             (backlash, flexibility) [-]: a searched load resonance has more freedom than
             its three parameters (the F-test undercounts it); on effect-free benchmark logs
             it removed up to 15 % of the gap (seeds 5, 47), real compliances 16-66 %.
+        min_reduction_voltage_delay: Least reduction of the held-out voltage-equation
+            residual by a delay [-]: on 63 development logs without a delay the best shift
+            removed <= 7 %, on benchmark backlash / flexibility logs 8.5 % and 10 % (impacts
+            and resonances against the hold / spline model of di/dt); real delays 58-98 %.
     """
 
     min_reduction: float = 0.05
     alpha: float = 1e-3
     require_ci: bool = True
     min_reduction_dynamic: float = 0.2
+    min_reduction_voltage_delay: float = 0.2
 
     def __post_init__(self) -> None:
         o = type(self).__name__
@@ -123,6 +128,8 @@ class SignificanceRule:
         object.__setattr__(self, "min_reduction_dynamic",
                            check_range(o, "min_reduction_dynamic", self.min_reduction_dynamic, 0.0, 1.0))
         object.__setattr__(self, "alpha", check_range(o, "alpha", self.alpha, 0.0, 1.0, lo_open=True))
+        object.__setattr__(self, "min_reduction_voltage_delay",
+                           check_range(o, "min_reduction_voltage_delay", self.min_reduction_voltage_delay, 0.0, 1.0))
 
 
 @dataclass(frozen=True)
@@ -906,8 +913,9 @@ def _try_voltage_delay(ctx, ev, selected, current: _Scored, rule: SignificanceRu
               "voltage_rms_after": vd.rms_after,
               "effort_reduction": 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else 0.0}
     reasons = []
-    if red < rule.min_reduction:
-        reasons.append(f"held-out voltage-equation reduction {red:.1%} < {rule.min_reduction:.0%}")
+    need = max(rule.min_reduction, rule.min_reduction_voltage_delay)
+    if red < need:
+        reasons.append(f"held-out voltage-equation reduction {red:.1%} < {need:.0%}")
     if p >= rule.alpha:
         reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (voltage equation)")
     if vd.delay < MIN_DELAY_SAMPLES * ctx.dt_log:
@@ -1120,23 +1128,29 @@ def _ci_ok(form: _Form, fit: InverseFit) -> tuple[bool | None, str]:
 # old level. Thresholds: docs/diagnosis.md (measured on benchmark logs and the demo).
 STATIONARITY_WINDOWS = 40  # windows of the whole log (training + held-out) [-]
 STATIONARITY_MIN_AFTER = 3  # training windows after the change point, at least [-]
-STATIONARITY_RATIO = 3.0  # state-matched residual level after / before the change [-]
+STATIONARITY_RATIO = 2.0  # state-matched residual level after / before the change [-]
 STATIONARITY_EXCESS = 0.1  # and the excess over the old level, relative to the effort's rms [-]
 
 
-N_CELLS = 14
+POS_BINS = 3
+N_CELLS = 14 * POS_BINS
 
 
-def _state_cells(vel: np.ndarray, acc: np.ndarray, v_scale: float, a_scale: float) -> np.ndarray:
-    """Operating-state cell of each sample [0..13]: standstill (|v| < 5 % of v_scale) or the
-    speed's sign x 3 magnitude bins (5-30-60-100 %), times |acc| below / above 30 % of a_scale."""
+def _state_cells(pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, pos_range: tuple, v_scale: float,
+                 a_scale: float) -> np.ndarray:
+    """Operating-state cell of each sample [0..N_CELLS-1]: standstill (|v| < 5 % of v_scale) or
+    the speed's sign x 3 magnitude bins (5-30-60-100 %), times |acc| below / above 30 % of
+    a_scale, times ``POS_BINS`` equal bins of ``pos_range`` (gravity and other pose-dependent
+    loads change with the position: a stretch at new positions is not "the same state")."""
     av = np.abs(vel) / max(v_scale, 1e-300)
     mag = np.digitize(av, [0.05, 0.3, 0.6])  # 0 standstill, 1..3
     sv = np.where(mag == 0, 0, np.where(vel > 0, mag, mag + 3))  # 0..6
-    return sv * 2 + (np.abs(acc) > 0.3 * a_scale)
+    lo, hi = pos_range
+    pb = np.clip(((pos - lo) / max(hi - lo, 1e-300) * POS_BINS).astype(int), 0, POS_BINS - 1)
+    return (sv * 2 + (np.abs(acc) > 0.3 * a_scale)) * POS_BINS + pb
 
 
-def _state_matched_rise(cells_a, r_a, cells_x, r_x, min_n: int = 20) -> tuple[float, float, float]:
+def _state_matched_rise(cells_a, r_a, cells_x, r_x, min_n: int = 10) -> tuple[float, float, float]:
     """rms of stretch X relative to what stretch A's residual level per state cell predicts for
     X's mix of states; the share of X's samples in cells both stretches visit; the rms excess
     sqrt(mean(r_x^2) - predicted) over those samples [channel unit]."""
@@ -1168,8 +1182,10 @@ def _level_change(s_tr, r_tr: np.ndarray, s_he, r_he: np.ndarray, scale: float) 
     """
     v_scale = float(np.percentile(np.abs(np.concatenate([s_tr.vel, s_he.vel])), 99))
     a_scale = float(np.percentile(np.abs(np.concatenate([s_tr.acc, s_he.acc])), 99))
-    c_tr = _state_cells(s_tr.vel, s_tr.acc, v_scale, a_scale)
-    c_he = _state_cells(s_he.vel, s_he.acc, v_scale, a_scale)
+    pos_all = np.concatenate([s_tr.pos, s_he.pos])
+    pr = (float(np.min(pos_all)), float(np.max(pos_all)))
+    c_tr = _state_cells(s_tr.pos, s_tr.vel, s_tr.acc, pr, v_scale, a_scale)
+    c_he = _state_cells(s_he.pos, s_he.vel, s_he.acc, pr, v_scale, a_scale)
     t = s_tr.t
     grid = np.linspace(float(t[0]), float(max(t[-1], s_he.t[-1])), STATIONARITY_WINDOWS + 1)[1:-1]
     step = grid[1] - grid[0] if grid.size > 1 else math.inf
@@ -1196,7 +1212,7 @@ def _ci_text(ci) -> str:
 def _flipped(s):
     """A filtered log's t, vel, acc, measured in reversed time (t -> -t), for ``_level_change``."""
     from types import SimpleNamespace
-    return SimpleNamespace(t=-s.t[::-1], vel=s.vel[::-1], acc=s.acc[::-1], measured=s.measured[::-1])
+    return SimpleNamespace(t=-s.t[::-1], pos=s.pos[::-1], vel=s.vel[::-1], acc=s.acc[::-1], measured=s.measured[::-1])
 
 
 def _stationarity(base: _Scored, ev: _Evaluator, reverse: bool = False) -> dict:
@@ -1272,16 +1288,19 @@ def check_suitable(log: AxisLog, what: str = "log") -> None:
 
 
 # --------------------------------------------------------------------------- the diagnosis
-def _reversals(log: AxisLog, v_scale: float) -> int:
-    """Speed reversals of a log: sign changes between excursions beyond 5 % of v_scale."""
+def _reversals(log: AxisLog, v_scale: float) -> tuple[int, float]:
+    """Speed reversals of a log (sign changes between excursions beyond 5 % of v_scale) and
+    the share of its samples beyond that speed."""
     v = filtered_motion(log).vel
-    sg = np.sign(v[np.abs(v) > 0.05 * v_scale])
-    return int(np.sum(sg[1:] != sg[:-1]))
+    moving = np.abs(v) > 0.05 * v_scale
+    sg = np.sign(v[moving])
+    return int(np.sum(sg[1:] != sg[:-1])), float(np.mean(moving))
 
 
 def _time_split(log: AxisLog, holdout: float) -> tuple[AxisLog, AxisLog, str, bool]:
     """(train, held, validation text, held_first): the last ``holdout`` of the log held out,
-    or the FIRST when the first part has no speed reversal and the rest does.
+    or the FIRST when the first part has no speed reversal and the rest does (and the first
+    ``holdout`` moves on at least half of its samples: a standstill validates nothing).
 
     Friction changes sign with the speed: on a training part that never reverses it is
     collinear with the offset (tau_c sign(v) = const), its fit is arbitrary and fails on a
@@ -1293,10 +1312,10 @@ def _time_split(log: AxisLog, holdout: float) -> tuple[AxisLog, AxisLog, str, bo
     last = (train, held, f"time split: the last {holdout:.0%} of the log (t >= {held.t[0]:.6g} s) held out; "
             f"fitted on the first {1 - holdout:.0%}", False)
     try:
-        if _reversals(train, v_scale) > 0 or _reversals(held, v_scale) == 0:
+        if _reversals(train, v_scale)[0] > 0 or _reversals(held, v_scale)[0] == 0:
             return last
         held2, train2 = log.split(holdout)
-        if _reversals(train2, v_scale) == 0:
+        if _reversals(train2, v_scale)[0] == 0 or _reversals(held2, v_scale)[1] < 0.5:
             return last
     except (DataError, ParameterError):  # a part too short for the filter: keep the default
         return last
@@ -1702,6 +1721,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
         by_frequency_after=gap_by_frequency(r1, ctx.dt), rounds=rounds,
         matched={"baseline": matched_base, "final": matched, "cutoff_hz": ctx.fc, "fits": ev.fits,
                  "rule": {"min_reduction": rule.min_reduction, "min_reduction_dynamic": rule.min_reduction_dynamic,
+                          "min_reduction_voltage_delay": rule.min_reduction_voltage_delay,
                           "alpha": rule.alpha, "require_ci": rule.require_ci}},
         notes=notes, stationarity=stationarity, t=s_held.t, pos=s_held.pos, residual_before=r0, residual_after=r1,
         regimes=split, dt=ctx.dt)

@@ -315,7 +315,8 @@ def test_plant_change_between_training_and_held_out_is_not_blamed_on_an_effect()
     # 2.4 s leaves a few old-plant samples in B, so the best lies within 2 steps before it
     # (measured 2.29 s)
     assert 2.4 - 0.2 <= st["level_change"]["t_change"] <= 2.4 + 1e-9
-    assert st["level_change"]["rise"] >= 3.0  # the rule's threshold (measured 4.8)
+    # the rule: rise >= 2 and an excess >= 10 % of the effort's rms (measured 4.9 and 52 %)
+    assert st["level_change"]["rise"] >= 2.0 and st["level_change"]["excess"] >= 0.1
     j = st["rematched"]["J"]
     # held-out part: the new plant alone, noise 0.002 A over ~2.4e3 samples: J within 2 %
     # (measured 4.000e-4); training mixes both plants, so its interval lies below the held-out's
