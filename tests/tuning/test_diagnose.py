@@ -337,7 +337,8 @@ def test_plant_change_between_training_and_held_out_is_not_blamed_on_an_effect()
     # 2.4 s leaves a few old-plant samples in B, so the best lies within 2 steps before it
     # (measured 2.29 s)
     assert 2.4 - 0.2 <= st["level_change"]["t_change"] <= 2.4 + 1e-9
-    assert st["level_change"]["rise"] >= 3.0  # the rule's threshold (measured 4.8)
+    # the rule: rise >= 2 and an excess >= 10 % of the effort's rms (measured 4.9 and 52 %)
+    assert st["level_change"]["rise"] >= 2.0 and st["level_change"]["excess"] >= 0.1
     j = st["rematched"]["J"]
     # held-out part: the new plant alone, noise 0.002 A over ~2.4e3 samples: J within 2 %
     # (measured 4.000e-4); training mixes both plants, so its interval lies below the held-out's
@@ -414,3 +415,20 @@ def test_flexibility_above_the_gap_band_is_found_on_its_evidence_band():
     assert fl.params["f_load_hz"] == pytest.approx(f_true, rel=0.03)
     assert fl.params["J_load"] == pytest.approx(truth["J_load"], rel=0.2)
     assert fl.reduction >= 0.2 and fl.p_value < 1e-3 and fl.ci_ok
+def test_friction_forms_are_ranked_by_their_training_fit():
+    from bench.gap_benchmark import make_log
+    # the 6th log of `gap_benchmark.py --seed 47 --per-effect 3` (a development seed), from the
+    # generator's recorded state: Stribeck friction tau_s 0.152 N m, v_s 14.3 rad/s, exponential;
+    # its held-out part stands still half the time. Both friction forms are significant;
+    # Stribeck fits training 3.3x better (rss), Coulomb extrapolates to the standstill better
+    # (54 % vs 46 % held-out): ranked by held-out reduction it was reported as Coulomb.
+    rng = np.random.default_rng()
+    rng.bit_generator.state = {"bit_generator": "PCG64", "state": {
+        "state": 327819339816821460289551725575615295142, "inc": 335126774553957544239705392126533740537},
+        "has_uint32": 0, "uinteger": 1432131079}
+    log = make_log("stribeck_friction", rng)
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("coulomb_friction", "stribeck_friction"))
+    first = {c.effect: c for c in d.candidates}
+    assert first["coulomb_friction"].significant and first["stribeck_friction"].significant
+    assert first["coulomb_friction"].reduction > first["stribeck_friction"].reduction  # held-out favours Coulomb
+    assert d.selected[:1] == ["stribeck_friction"]
