@@ -26,11 +26,14 @@ Pipeline (``diagnose``):
    - ``gravity``: ``Gravity`` on the link angle (``pos / gear_ratio`` for motor-side
      motion), m g r and phase linear (as cosine and sine coefficients); with ``q2``,
      ``q3`` logged on axis 2 or 3: cos / sin of q2 and q2 + q3 (``_pose_gravity``);
-   - ``flexibility``: the two-mass spring form of ``effect_torque`` (load side integrated
-     from the measured motor motion; PSO), load frequency above 3x the speed loop's
-     bandwidth (``_two_mass_split``); ``backlash``: the same form below it (a load
-     floating in a play, coupled in the mean) or a reversal-localized dead zone
-     (``_dead_zone_basis``, linear, width scanned), the better on training data;
+   - ``flexibility``: with ``u_q`` logged, judged on its own band (``tuning.flexibility``,
+     H18): the two-mass plant predicting the band-passed motor position from the current
+     rebuilt from u_q (output error), then added to the effort model as the exact
+     resonance term -J_load s^2 / (s^2 + 2 zeta w0 s + w0^2) acc (``_resonance_form``);
+     without u_q that term scanned in the gap's band, load frequency above 3x the speed
+     loop's bandwidth (``_two_mass_split``); ``backlash``: a load in a play with a plastic
+     contact (``_play_basis``, integrated at the log rate; linear in J_load, width
+     scanned and refined);
    - ``delay``: with ``u_q``, ``i_q`` and ``motor.ke``, chosen and judged on the voltage
      equation (``_VoltageDelay``) and replayed in the current loop; otherwise the effort
      channel shifted in time (``delay_signal``: the drive applies the command ``d``
@@ -67,6 +70,7 @@ import json
 import math
 import os
 import tempfile
+import textwrap
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
@@ -75,7 +79,8 @@ import numpy as np
 from numba import njit
 from scipy import optimize, signal, stats
 
-from tuning.inverse_model import InverseFit, TorqueTerm, filtered_motion, fit_inverse
+from tuning.flexibility import J_RATIO, ZETA_BOUNDS, flexibility_evidence, resonance_highpass
+from tuning.inverse_model import InverseFit, TorqueTerm, _intervals, filtered_motion, fit_inverse
 from tuning.regimes import RegimeThresholds, classify_regimes, gap_by_frequency, gap_by_position, gap_by_regime
 from twin.axislog import AxisLog
 from twin.effects import EFFECT_NAMES, G, delay_signal, effect_torque, saturate_signal
@@ -109,19 +114,36 @@ class SignificanceRule:
             (backlash, flexibility) [-]: a searched load resonance has more freedom than
             its three parameters (the F-test undercounts it); on effect-free benchmark logs
             it removed up to 15 % of the gap (seeds 5, 47), real compliances 16-66 %.
+            Backlash's play form keeps it: <= 11 % on effect-free logs, up to 19 % on
+            other effects' logs (docs/diagnosis.md).
+        min_reduction_flex: Least held-out reduction of the flexibility evidence (the
+            two-mass plant's output error on its band, ``tuning.flexibility``, H18) [-]: on
+            42 effect-free benchmark logs it removed at most 2.1 %, on 80 other effects'
+            logs that pass its physical checks at most 2.8 %; true compliances -1..91 %
+            (seeds 47, 83, 400-429, docs/diagnosis.md).
+        min_reduction_voltage_delay: Least reduction of the held-out voltage-equation
+            residual by a delay [-]: on 63 development logs without a delay the best shift
+            removed <= 7 %, on benchmark backlash / flexibility logs 8.5 % and 10 % (impacts
+            and resonances against the hold / spline model of di/dt); real delays 58-98 %.
     """
 
     min_reduction: float = 0.05
     alpha: float = 1e-3
     require_ci: bool = True
     min_reduction_dynamic: float = 0.2
+    min_reduction_flex: float = 0.1
+    min_reduction_voltage_delay: float = 0.2
 
     def __post_init__(self) -> None:
         o = type(self).__name__
         object.__setattr__(self, "min_reduction", check_range(o, "min_reduction", self.min_reduction, 0.0, 1.0))
         object.__setattr__(self, "min_reduction_dynamic",
                            check_range(o, "min_reduction_dynamic", self.min_reduction_dynamic, 0.0, 1.0))
+        object.__setattr__(self, "min_reduction_flex",
+                           check_range(o, "min_reduction_flex", self.min_reduction_flex, 0.0, 1.0))
         object.__setattr__(self, "alpha", check_range(o, "alpha", self.alpha, 0.0, 1.0, lo_open=True))
+        object.__setattr__(self, "min_reduction_voltage_delay",
+                           check_range(o, "min_reduction_voltage_delay", self.min_reduction_voltage_delay, 0.0, 1.0))
 
 
 @dataclass(frozen=True)
@@ -177,6 +199,7 @@ class GapDiagnosis:
     rounds: list
     matched: dict
     notes: list
+    stationarity: dict = field(default_factory=dict)
     t: np.ndarray = field(repr=False, default=None)
     pos: np.ndarray = field(repr=False, default=None)
     residual_before: np.ndarray = field(repr=False, default=None)
@@ -191,7 +214,8 @@ class GapDiagnosis:
              "unit": self.unit, "baseline": self.baseline, "where": self.where,
              "candidates": [c.as_dict() for c in self.candidates], "selected": list(self.selected),
              "final": self.final, "by_position": self.by_position, "by_frequency": self.by_frequency,
-             "by_frequency_after": self.by_frequency_after, "rounds": self.rounds, "matched": self.matched}
+             "by_frequency_after": self.by_frequency_after, "rounds": self.rounds, "matched": self.matched,
+             "stationarity": self.stationarity}
         d = _finite(d, notes, "")
         d["notes"] = notes
         return d
@@ -333,16 +357,30 @@ class _CommandLoop:
     u_max: float
     v_rms: float = math.inf  # rms of the voltage equation when R, L were re-matched [V]
 
-    def replay(self, log: AxisLog, u_max: float | None = None, delay: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        i_ref = _filled(log.columns["i_q_ref"])
+    def replay(self, log: AxisLog, u_max: float | None = None, delay: float = 0.0,
+               warmup: AxisLog | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(current, voltage) of the loop driven by the log's i_q_ref [A, V].
+
+        ``warmup``: the samples that directly precede ``log`` in time (the other part of a
+        time split): the loop is replayed over them first, so its integrator and current
+        enter ``log`` in the state the drive had. A cold start leaves the integrator at 0:
+        while the voltage is clamped (conditional integration) it stays wrong for the whole
+        clamped stretch (measured: 1.69 A rms replay error cold vs 0.007 A warm, on a
+        held-out part at the limit 89 % of the time).
+        """
+        parts = [log] if warmup is None else [warmup, log]
+        i_ref = np.concatenate([_filled(lg.columns["i_q_ref"]) for lg in parts])
         if log.has("vel"):
-            w = _filled(log.columns["vel"])
+            w = np.concatenate([_filled(lg.columns["vel"]) for lg in parts])
         else:
-            w = np.gradient(_filled(log.columns["pos"]), log.t)
+            w = np.gradient(np.concatenate([_filled(lg.columns["pos"]) for lg in parts]),
+                            np.concatenate([lg.t for lg in parts]))
         d, al, be = integrator_coefficients(1.0, self.dt)
         lim = self.u_max if u_max is None else u_max
-        return _current_replay(i_ref, w, self.dt, self.R, self.L, self.Ke, self.kp, self.ki, lim,
+        i, u = _current_replay(i_ref, w, self.dt, self.R, self.L, self.Ke, self.kp, self.ki, lim,
                                float(d), np.ascontiguousarray(al), np.ascontiguousarray(be), delay / self.dt)
+        n0 = i_ref.size - log.t.size
+        return i[n0:], u[n0:]
 
     def rematched(self, log: AxisLog, delay: float = 0.0) -> _CommandLoop:
         """R, L re-matched by the inverse model's voltage equation, the logged u_q applied
@@ -386,18 +424,22 @@ def command_loop(log: AxisLog) -> tuple[_CommandLoop | None, str]:
                         float(cur["kp"]), float(cur["ki"]), u_max), ""
 
 
-def _command_view(log: AxisLog, loop: _CommandLoop, u_max: float | None = None, delay: float = 0.0) -> AxisLog:
+def _command_view(log: AxisLog, loop: _CommandLoop, u_max: float | None = None, delay: float = 0.0,
+                  warmup: AxisLog | None = None) -> AxisLog:
     """The log with ``i_q`` := the current the nominal loop makes of ``i_q_ref``."""
     cols = {c: log.columns[c] for c in ("pos", "vel") if log.has(c)}
-    cols["i_q"] = loop.replay(log, u_max, delay)[0]
+    cols["i_q"] = loop.replay(log, u_max, delay, warmup)[0]
     return AxisLog.from_arrays(log.t, cols, log.meta, path=log.path)
 
 
-def _stable_views(train: AxisLog, held: AxisLog, loop: _CommandLoop, loop_h: _CommandLoop):
-    """Command views of both logs, or None if a replay is unstable (non-finite or > 10x the reference)."""
+def _stable_views(train: AxisLog, held: AxisLog, loop: _CommandLoop, loop_h: _CommandLoop,
+                  warmups: dict | None = None):
+    """Command views of both logs, or None if a replay is unstable (non-finite or > 10x the reference).
+    ``warmups``: {"train", "held"}: what precedes each in time (``_CommandLoop.replay``)."""
     out = []
-    for log, lp in ((train, loop), (held, loop_h)):
-        i = lp.replay(log)[0]
+    warmups = warmups or {}
+    for log, lp, warm in ((train, loop, warmups.get("train")), (held, loop_h, warmups.get("held"))):
+        i = lp.replay(log, warmup=warm)[0]
         scale = float(np.nanmax(np.abs(log.columns["i_q_ref"]))) + 1e-9
         if not (np.all(np.isfinite(i)) and np.max(np.abs(i)) < 10 * scale):
             return None
@@ -648,61 +690,153 @@ def _two_mass(ctx: _Context, effect: str) -> _Form:
 
 
 @njit(cache=True)
-def _dead_zone_basis(pos, vel, acc, width, dt, hyst):
-    """Torque per unit load inertia that a play of ``width`` [rad or m] adds to a rigid model.
+def _play_basis(vel, acc, dt, half):
+    """Torque per unit load inertia that a play of half-width ``half`` adds to a rigid model.
 
-    The transmitted torque changes sign with the acceleration; from that instant t0 the
-    load coasts at the motor's speed v0 while the motor crosses the play (relative travel
-    pos - pos(t0) - v0 (t - t0) < width): the rigid model's J_load acc is absent there.
-    At contact the load is brought to the motor's speed by an impulse J_load (v - v0)
-    (a stiff contact: far above the band, one sample here). Sign changes count only past
-    the hysteresis ``hyst`` [rad/s^2] (noise at zero acceleration is not a reversal).
-    Returns the basis b with extra torque = J_load b [per kg m^2].
+    The load (inertia J_load, no friction of its own) sits in a play |theta_m - theta_l|
+    <= half behind the motor, with a stiff, plastic contact. In contact it moves with the
+    motor; the contact opens when the motor accelerates away from the load (contact on
+    the + side and acc < 0, or on the - side and acc > 0), and the load then coasts at
+    the speed it had while the motor moves through the play (relative position d =
+    theta_m - theta_l integrated from the speeds); where d reaches the other side, one
+    impulse J_load (v - v_load) brings the load to the motor's speed and the contact
+    closes there. A rigid model carries J_load acc throughout, so the extra torque is
+    J_load (acc_load - acc): -acc in flight, plus the impulse / dt at the impact sample.
+    The load starts against the side the first sample's acceleration presses it to (a
+    load at rest settles where the torque pushes it). Returns b with extra torque =
+    J_load b [per kg m^2 or kg].
     """
-    n = pos.size
+    n = vel.size
     out = np.zeros(n)
-    side = 0
-    last_zero = 0
-    crossing = False
-    i0 = 0
+    contact = 1 if acc[0] >= 0.0 else -1
+    d = contact * half
+    w_l = vel[0]
     for i in range(n):
-        if i > 0 and (acc[i] >= 0.0) != (acc[i - 1] >= 0.0):
-            last_zero = i
-        s = 1 if acc[i] > hyst else (-1 if acc[i] < -hyst else 0)
-        if s != 0 and s != side:
-            if side != 0:
-                crossing = True
-                i0 = last_zero
-                for j in range(i0, i):  # the window began at the zero crossing
-                    out[j] = -acc[j]
-            side = s
-        if crossing:
-            rel = pos[i] - pos[i0] - vel[i0] * (i - i0) * dt
-            if abs(rel) < width:
-                out[i] = -acc[i]
-            else:
-                out[i] += (vel[i] - vel[i0]) / dt
-                crossing = False
+        if contact != 0:
+            if contact * acc[i] >= 0.0:
+                w_l = vel[i]
+                continue
+            contact = 0  # the motor turns away from the load: it coasts at the speed it had
+        out[i] = -acc[i]
+        d += (vel[i] - w_l) * dt
+        if d > half or d < -half:
+            out[i] += (vel[i] - w_l) / dt
+            contact = 1 if d > half else -1
+            d = contact * half
+            w_l = vel[i]
     return out
 
 
-def _dead_zone_backlash(ctx: _Context, width: float, scanned: int) -> _Form:
-    """Backlash as a dead zone localized at torque reversals (linear in J_load, ``width`` scanned)."""
-    hyst = 0.02 * max(ctx.a_scale, 1e-12)
+PLAY_WIDTHS = 16  # play widths scanned (geometric, 1-100 % of the bound): the fit is sharp in the width
+PLAY_BAND = 2.0  # motion band of the play model [multiples of f_c]: impact times resolved better than at f_c
 
-    def fn(p, pos, vel, acc):
-        b = _dead_zone_basis(np.ascontiguousarray(pos, dtype=float), np.ascontiguousarray(vel, dtype=float),
-                             np.ascontiguousarray(acc, dtype=float), width, ctx.dt, hyst)
-        return np.asarray(p)[:, :1] * b[None, :]
 
-    big = 10 * ctx.J + 1e-12
-    term = _filtered_term("backlash", ("J_load",), (-big,), (big,), fn, ctx, True)
+def _play_motion(ev: _Evaluator, ctx: _Context) -> tuple:
+    """Full-rate motor speed and acceleration the play model is driven by, per log.
+
+    The position (motor side) zero-phase filtered at ``PLAY_BAND`` f_c (below 0.45 fs) at
+    the LOG rate: the impacts fall between the decimated samples, so the play is
+    integrated at the log's sample time. When the held-out part follows the training part
+    in time (a time split), the held-out load starts where the training part left it
+    (the model runs over both); a separate validation log starts settled.
+    Returns ((vel, acc) training, (vel, acc) held-out, dt_log, joined).
+    """
+    tr, he = ev.raw_train, ev.raw_held
+    dt = ctx.dt_log
+    fb = min(PLAY_BAND * ctx.fc, 0.45 / dt)
+    meta = dict(tr.meta or {})
+    ratio = float(meta.get("gear_ratio", 1.0) or 1.0) if (str(meta.get("side", "motor")) == "link"
+                                                           and ctx.channel == "i_q") else 1.0
+
+    def motion(logs):
+        parts = []
+        for lg in logs:
+            if lg.has("pos"):
+                parts.append(ratio * _filled(lg.columns["pos"]))
+            else:
+                v = ratio * _filled(lg.columns["vel"])
+                parts.append(np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt)])
+                             + (parts[-1][-1] if parts else 0.0))
+        p = _zero_phase_rows(np.concatenate(parts), dt, fb)
+        v = np.gradient(p, dt)
+        return v, np.gradient(v, dt)
+
+    joined = abs(float(he.t[0]) - float(tr.t[-1]) - dt) < 0.5 * dt
+    if joined:
+        v, a = motion((tr, he))
+        k = tr.t.size
+        return (v[:k], a[:k]), (v[k:], a[k:]), dt, True
+    return motion((tr,)), motion((he,)), dt, False
+
+
+def _play_backlash(ev: _Evaluator, ctx: _Context, motion: tuple, width: float, scanned: int) -> _Form:
+    """Backlash as a load in a play (``_play_basis``), linear in J_load, ``width`` scanned.
+
+    The basis is computed on the full-rate motion (``_play_motion``), then passed through
+    the channel's own processing (filtered at f_c and decimated like the effort channel,
+    then filtered again by the inverse model), so it is compared with what the filters
+    left of the impacts in the measurement.
+    """
+    (v_tr, a_tr), (v_h, a_h), dt, joined = motion
+    half = 0.5 * width
+    if joined:
+        b = _play_basis(np.concatenate([v_tr, v_h]), np.concatenate([a_tr, a_h]), dt, half)
+        b_tr, b_h = b[:v_tr.size], b[v_tr.size:]
+    else:
+        b_tr, b_h = _play_basis(v_tr, a_tr, dt, half), _play_basis(v_h, a_h, dt, half)
+    scale = max(float(np.max(np.abs(b_tr))), 1e-300)  # unit peak: the channel's plausibility check
+    kt = float(dict(dict(ev.raw_train.meta or {}).get("motor") or {}).get("kt", 1.0)) if ctx.channel == "i_q" else 1.0
+    views = []
+    for raw, b in ((ev.raw_train, b_tr), (ev.raw_held, b_h)):
+        cols = {c: raw.columns[c] for c in ("pos", "vel") if raw.has(c)}
+        cols[ctx.channel] = b / (scale * kt)
+        dec = decimate_log(AxisLog.from_arrays(raw.t, cols, raw.meta), ev.cutoff_hz)[0]
+        fs = filtered_motion(dec, ev.cutoff_hz)
+        views.append((fs.pos, fs.tau * scale))  # torque units per unit J_load
+
+    def torque(p, pos, vel, acc):
+        for pos_k, tau_k in views:
+            if pos_k.shape == pos.shape and np.array_equal(pos_k, pos):
+                return np.asarray(p)[:, :1] * tau_k[None, :]
+        raise DataError("backlash play model: no motion of this log")
+
+    big = 10 * abs(ctx.J) + 1e-12
+    term = TorqueTerm("backlash", ("J_load",), (-big,), (big,), torque, True)
 
     def physical(P):
         return {"width": width, "J_load": P["backlash.J_load"]}
 
     return _Form("backlash", (term,), k=2, scanned=scanned, physical=physical,
                  amplitude=("backlash.J_load",), nonneg=("backlash.J_load",), scan_value={"width": width})
+
+
+def _play_scan(ev: _Evaluator, ctx: _Context, selected: list[_Form], grid: np.ndarray) -> tuple[_Form, _Scored]:
+    """The play width by TRAINING residual: the grid, then a bounded refinement between the
+    best point's neighbours (the fit is sharp in the width: 0.8x the true play removed about
+    half of what the true one did on three benchmark logs). The Bonferroni factor counts
+    every width tried."""
+    motion = _play_motion(ev, ctx)
+    best_f, best = _scan(ev, selected, [_play_backlash(ev, ctx, motion, float(w), grid.size) for w in grid])
+    k = int(np.argmin(np.abs(grid - best_f.scan_value["width"])))
+    lo, hi = math.log(grid[max(k - 1, 0)]), math.log(grid[min(k + 1, grid.size - 1)])
+    tried = {}
+
+    def rss(x: float) -> float:
+        f = _play_backlash(ev, ctx, motion, math.exp(x), grid.size)
+        try:
+            sc = ev.evaluate(selected + [f])
+        except (DataError, ParameterError):
+            return math.inf
+        tried[x] = (f, sc)
+        return sc.rss_train
+
+    optimize.minimize_scalar(rss, bounds=(lo, hi), method="bounded", options={"xatol": 0.01, "maxiter": 8})
+    n = grid.size + len(tried)
+    if tried:
+        x = min(tried, key=lambda q: tried[q][1].rss_train)
+        if tried[x][1].rss_train < best.rss_train:
+            best_f, best = tried[x]
+    return replace(best_f, scanned=n), best
 
 
 def _delay_form(ctx: _Context, d: float, scanned: int) -> _Form:
@@ -735,7 +869,7 @@ def _command_delay_form(ev: _Evaluator, d: float, scanned: int, loop: _CommandLo
     loop = ev.loop.rematched(ev.raw_train, d) if loop is None else loop
     views = {}
     for which, raw in (("train", ev.raw_train), ("held", ev.raw_held)):
-        i = loop.replay(raw, None, d)[0]
+        i = loop.replay(raw, None, d, ev.warmups.get(which))[0]
         scale = float(np.nanmax(np.abs(raw.columns["i_q_ref"]))) + 1e-9
         if not (np.all(np.isfinite(i)) and np.max(np.abs(i)) < 10 * scale):
             return None  # this delay makes the logged (stable) current loop unstable: not a candidate
@@ -755,7 +889,8 @@ def _voltage_saturation_form(ev: _Evaluator, u_max: float, scanned: int) -> _For
     """Command channel: the nominal current loop replayed with its voltage clipped at u_max."""
     views = {}
     for which, raw in (("train", ev.raw_train), ("held", ev.raw_held)):
-        views[which] = decimate_log(_command_view(raw, ev.loop, u_max), ev.cutoff_hz)[0].columns["i_q"]
+        views[which] = decimate_log(_command_view(raw, ev.loop, u_max, warmup=ev.warmups.get(which)),
+                                    ev.cutoff_hz)[0].columns["i_q"]
 
     def transform(log: AxisLog, which: str) -> AxisLog:
         return _with_channel(log, "i_q", views[which])
@@ -796,6 +931,8 @@ class _VoltageDelay:
     rss1: float
     n_eff: float  # training samples counted by the noise bandwidth
     scanned: int  # grid points (Bonferroni factor)
+    R_ci: tuple = (-math.inf, math.inf)  # 95 % intervals of R [ohm] and L [H] at that delay (training)
+    L_ci: tuple = (-math.inf, math.inf)
 
     @property
     def reduction(self) -> float:
@@ -822,13 +959,15 @@ def _voltage_delay(train: AxisLog, held: AxisLog, d_max: float, band: float = VO
     """The delay that best closes the training voltage equation, scored on held-out (None: no u_q)."""
     dt = float(np.median(np.diff(train.t)))
 
-    def rss(d: float):
+    def rss(d: float, ci: bool = False):
         eq = _voltage_equation(train, d, band)
         if eq is None:
             return None
         a, y, n_eff = eq
         coef, *_ = np.linalg.lstsq(a, y, rcond=None)
         r = y - a @ coef
+        if ci:  # the inverse model's intervals (correlated residuals: N_eff samples)
+            return _intervals(a, r, coef, n_eff / y.size, ("R", "L"))
         return float(r @ r), coef, n_eff
 
     base = rss(0.0)
@@ -845,13 +984,15 @@ def _voltage_delay(train: AxisLog, held: AxisLog, d_max: float, band: float = VO
         if opt.fun < vals[k]:
             best = float(opt.x)
     rss1, coef1, _ = rss(best)
+    ci = rss(best, ci=True)
 
     def held_rms(d: float, coef: np.ndarray) -> float:
         a, y, _ = _voltage_equation(held, d, band)
         return _rms(y - a @ coef)
 
     return _VoltageDelay(best, float(coef1[0]), float(coef1[1]), held_rms(0.0, base[1]), held_rms(best, coef1),
-                         base[0], rss1, base[2], grid.size)
+                         base[0], rss1, base[2], grid.size, ci["R"] or (-math.inf, math.inf),
+                         ci["L"] or (-math.inf, math.inf))
 
 
 def _try_voltage_delay(ctx, ev, selected, current: _Scored, rule: SignificanceRule, notes: list):
@@ -878,15 +1019,21 @@ def _try_voltage_delay(ctx, ev, selected, current: _Scored, rule: SignificanceRu
               "voltage_rms_after": vd.rms_after,
               "effort_reduction": 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else 0.0}
     reasons = []
-    if red < rule.min_reduction:
-        reasons.append(f"held-out voltage-equation reduction {red:.1%} < {rule.min_reduction:.0%}")
+    need = max(rule.min_reduction, rule.min_reduction_voltage_delay)
+    if red < need:
+        reasons.append(f"held-out voltage-equation reduction {red:.1%} < {need:.0%}")
     if p >= rule.alpha:
         reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (voltage equation)")
     if vd.delay < MIN_DELAY_SAMPLES * ctx.dt_log:
         reasons.append(f"delay {vd.delay:.3g} s < {MIN_DELAY_SAMPLES:g} sample: within the hold / spline "
                        "model of the voltage equation, not resolvable")
-    if vd.R <= 0 or vd.L <= 0:
-        reasons.append(f"R = {vd.R:.3g} ohm, L = {vd.L:.3g} H at this delay: non-physical")
+    # non-physical only when the data say so (the rule's (c), as for friction): an interval
+    # wholly below 0. At a constant speed di/dt is barely excited and L's estimate can fall
+    # slightly below 0 while the delay is well determined (a seed-7 benchmark log: d = 0.584 ms
+    # for a true 0.583 ms, 73 % of the voltage equation's residual, L = -0.1 mH)
+    if vd.R_ci[1] < 0 or vd.L_ci[1] < 0:
+        reasons.append(f"R = {vd.R:.3g} ohm, L = {vd.L:.3g} H at this delay: non-physical (95 % interval "
+                       f"below 0)")
     res = CandidateResult("delay", params, sc.rms_held, red, not reasons, p, None, "; ".join(reasons))
     return res, sc, form
 
@@ -998,6 +1145,155 @@ def _try_wide_cogging(ctx, ev, selected, current: _Scored, rule: SignificanceRul
                            "; ".join(reasons)), sc, form
 
 
+# --------------------------------------------------------------------------- flexibility (H18)
+def _resonance_form(ctx: _Context, f0: float, zeta: float, scanned: int) -> _Form:
+    """Gear compliance in the gap's band: -J_load s^2 / (s^2 + 2 zeta w0 s + w0^2) acc
+    (``tuning.flexibility.resonance_highpass``), linear in J_load for the given f0, zeta.
+
+    Linear and time-invariant in the motion, so evaluated on the filtered motion it is
+    already filtered like the effort: no parallel filtering (it would filter it twice).
+    """
+    w0 = 2 * math.pi * f0
+
+    def torque(p, pos, vel, acc):
+        return -np.asarray(p)[:, :1] * resonance_highpass(acc, ctx.dt, f0, zeta)[None, :]
+
+    big = 10 * ctx.J + 1e-12
+    term = TorqueTerm("flexibility", ("J_load",), (-big,), (big,), torque, True)
+
+    def physical(P):
+        jl = P["flexibility.J_load"]
+        return {"J_load": jl, "f_load_hz": f0, "zeta": zeta, "stiffness": jl * w0 * w0, "damping": 2 * zeta * w0 * jl}
+
+    return _Form("flexibility", (term,), k=3, scanned=scanned, physical=physical,
+                 amplitude=("flexibility.J_load",), nonneg=("flexibility.J_load",),
+                 scan_value={"f_load_hz": f0, "zeta": zeta})
+
+
+def _resonance_scan(ctx: _Context, ev: _Evaluator, selected: list[_Form], current: _Scored):
+    """Load frequency and damping of ``_resonance_form`` by TRAINING residual: the current
+    model's residual projected on each grid point's column (J, B, offset re-matched), the
+    best positive J_load kept; f0 from the two-mass split to 1.5 f_c."""
+    s = current.fit.filtered(ev._apply(ev.train, selected, "train"))
+    r = current.fit.residual / s.channel_scale
+    q, _ = np.linalg.qr(np.column_stack([s.acc, s.vel, np.ones_like(s.vel)]))
+    r = r - q @ (q.T @ r)
+    grid = np.geomspace(max(0.02 * ctx.fc, ctx.f_split), 1.5 * ctx.fc, 24)
+    zetas = (0.01, 0.02, 0.04, 0.08, 0.15)
+    best = None
+    for f0 in grid:
+        for z in zetas:
+            y = -resonance_highpass(s.acc, s.dt, float(f0), z)
+            y = y - q @ (q.T @ y)
+            yy = float(y @ y)
+            if yy > 0 and float(r @ y) > 0 and (best is None or float(r @ y) ** 2 / yy > best[0]):
+                best = (float(r @ y) ** 2 / yy, float(f0), z)
+    if best is None:
+        raise DataError("no load resonance with a positive load inertia fits the training residual")
+    return _resonance_form(ctx, best[1], best[2], grid.size * len(zetas)), None
+
+
+def _flex_split(ev: _Evaluator, ctx: _Context) -> float:
+    """Lowest load frequency [Hz] of the flexibility evidence: 3x the speed loop's bandwidth
+    kp kt / (2 pi J) (``controller.speed.kp`` in A/(rad/s) on an ``i_q`` log; ``_two_mass_split``
+    leaves out kt: its split lies 1 / kt higher, above some benchmark compliances), the
+    two-mass split otherwise. Both are tried (``flexibility_evidence``), the better on training."""
+    meta = dict(ev.raw_train.meta or {})
+    try:
+        kp = float(meta["controller"]["speed"]["kp"]) * float(meta["motor"]["kt"])
+    except (KeyError, TypeError, ValueError):
+        return ctx.f_split
+    if not (math.isfinite(kp) and kp > 0 and ctx.J > 0):
+        return ctx.f_split
+    return float(min(max(3.0 * kp / (2 * math.pi * ctx.J), 0.03 * ctx.fc), 0.5 * ctx.fc))
+
+
+def _flex_inputs(ev: _Evaluator) -> dict | None:
+    """What the forward flexibility evidence needs: pos, i_q, u_q and motor.ke, kt in the log,
+    R, L of the winding (the current loop's re-matched ones, else the voltage equation's)."""
+    tr = ev.raw_train
+    motor = dict(dict(tr.meta or {}).get("motor") or {})
+    if not all(lg.has(c) for lg in (tr, ev.raw_held) for c in ("pos", "i_q", "u_q")) or \
+            motor.get("ke") is None or motor.get("kt") is None:
+        return None
+    if ev._flex_rl is None:
+        if ev.loop is not None:
+            R, L = ev.loop.R, ev.loop.L
+        else:
+            el = fit_inverse(tr).params
+            R, L = el.get("R", 0.0), el.get("L", 0.0)
+        ev._flex_rl = (R, L) if R > 0 and L > 0 else False
+    if ev._flex_rl is False:
+        return None
+    return {"R": ev._flex_rl[0], "L": ev._flex_rl[1], "ke": float(motor["ke"]), "kt": float(motor["kt"])}
+
+
+def _try_flexibility(ctx, ev, selected, current: _Scored, rule: SignificanceRule, notes: list):
+    """Flexibility judged on its evidence band (``tuning.flexibility``): the two-mass plant
+    predicting the band-passed motor position from the current rebuilt from u_q, vs the
+    rigid plant, on held-out data (this is the candidate's ``reduction``); F-test on the
+    training output error (Bonferroni by the grid); rho's interval excludes 0; the band's
+    inertia agrees with the inverse model's. The effort model then gets the compliance at
+    that f0, zeta (``_resonance_form``, J_load re-matched in the gap's band:
+    ``params.effort_reduction``)."""
+    if not ctx.J > 0:
+        return CandidateResult("flexibility", {}, None, None, False,
+                               reason=f"not identifiable: the matched inertia J = {ctx.J:.3g} is not positive"), \
+            None, None
+    if ev.flex is None:
+        inp = _flex_inputs(ev)
+        R, L, d = inp["R"], inp["L"], 0.0
+        # the current is rebuilt from the APPLIED voltage: a delay the voltage equation shows
+        # (the delay candidate's evidence: >= min_reduction held-out, >= MIN_DELAY_SAMPLES)
+        # is applied to u_q first, with that fit's R, L (a delayed voltage otherwise makes
+        # the rebuilt current lead the motion: measured 37 % "flexibility" on a delay log)
+        if ev.voltage_delay is None and _has_voltage_equation(ev.raw_train):
+            ev.voltage_delay = _voltage_delay(ev.raw_train, ev.raw_held, max(12 * ctx.dt_log, 3e-3)) or False
+        vd = ev.voltage_delay
+        if vd and vd.reduction >= rule.min_reduction and vd.delay >= MIN_DELAY_SAMPLES * ctx.dt_log \
+                and vd.R > 0 and vd.L > 0:
+            R, L, d = vd.R, vd.L, vd.delay
+        b = max(float(current.fit.params.get("B", 0.0)) / ctx.J, 0.0)
+        cols = [{c: _filled(lg.columns[c]) for c in ("pos", "i_q", "u_q")} for lg in (ev.raw_train, ev.raw_held)]
+        if d > 0:
+            for c in cols:
+                c["u_q"] = delay_signal(c["u_q"], [d], ctx.dt_log)[0]
+        ev.flex = flexibility_evidence(cols[0], cols[1], dt=ctx.dt_log, R=R, L=L, ke=inp["ke"],
+                                       kt=inp["kt"], b=b, f_split=(_flex_split(ev, ctx), ctx.f_split)) or False
+        ev.flex_delay = d
+    e = ev.flex
+    if e is False:
+        return CandidateResult("flexibility", {}, None, None, False, reason="not applicable: no band between the "
+                               "two-mass split and fs / 10, or too short for it"), None, None
+    red = e.reduction
+    p = min(1.0, f_test(e.rss_rigid, e.rss_flex, 3, e.n_eff, 4) * e.scanned)
+    ci_ok = None if e.rho_ci is None else bool(e.rho_ci[0] > 0.0)
+    need = max(rule.min_reduction, rule.min_reduction_flex)
+    reasons = []
+    if red < need:
+        reasons.append(f"held-out reduction {red:.1%} < {need:.0%} (output error, {e.band[0]:.4g}-{e.band[1]:.4g} Hz)")
+    if p >= rule.alpha:
+        reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (output error)")
+    if rule.require_ci and ci_ok is False:
+        reasons.append("J_load / J: 95 % interval includes 0")
+    if e.zeta >= 0.99 * ZETA_BOUNDS[1]:
+        reasons.append(f"damping ratio at its bound {ZETA_BOUNDS[1]:g}: a broad trend, not a resonance peak")
+    if not (e.J > 0 and J_RATIO[0] <= e.J / ctx.J <= J_RATIO[1]):
+        reasons.append(f"the band's inertia {e.J:.3g} disagrees with the matched J = {ctx.J:.3g} (factor > 2): "
+                       "the band is not a two-mass plant")
+    w0 = 2 * math.pi * e.f_load
+    jl = e.rho * e.J
+    params = {"J_load": jl, "J_frac": e.rho, "f_load_hz": e.f_load, "zeta": e.zeta, "stiffness": jl * w0 * w0,
+              "damping": 2 * e.zeta * w0 * jl, "J_band": e.J, "band_lo_hz": e.band[0], "band_hi_hz": e.band[1],
+              "voltage_delay": ev.flex_delay}
+    form = _resonance_form(ctx, e.f_load, e.zeta, e.scanned)
+    sc = ev.evaluate(selected + [form])
+    params["effort_reduction"] = 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else None
+    params["J_load_effort"] = sc.fit.params["flexibility.J_load"]
+    form = replace(form, physical=lambda P: dict(params))
+    return CandidateResult("flexibility", params, sc.rms_held, red, not reasons, p, ci_ok, "; ".join(reasons)), sc, form
+
+
 # --------------------------------------------------------------------------- fitting a model
 @dataclass
 class _Scored:
@@ -1027,6 +1323,10 @@ class _Evaluator:
     voltage_delay: object = None  # _VoltageDelay once computed (False: not computable)
     loop_design: _CommandLoop = None  # the loop with the datasheet R, L
     wide: object = None  # _WideEvidence once computed (False: not applicable)
+    warmups: dict = {}  # {"train", "held"}: the raw samples just before each part (time split), for replays
+    flex: object = None  # FlexEvidence once computed (False: not computable)
+    _flex_rl: object = None  # (R, L) of the winding for the flexibility evidence (False: none)
+    flex_delay: float = 0.0  # voltage delay the flexibility evidence applied to u_q [s]
 
     def _apply(self, log: AxisLog, forms: Sequence[_Form], which: str) -> AxisLog:
         for f in sorted(forms, key=lambda f: not f.replaces_channel):
@@ -1076,6 +1376,141 @@ def _ci_ok(form: _Form, fit: InverseFit) -> tuple[bool | None, str]:
     return False, "amplitude's 95 % interval includes 0"
 
 
+# --------------------------------------------------------------------------- stationarity
+# A plant change (a payload picked, a gear exchanged) is no unmodelled effect. Its trace: the
+# residual of the model fitted on training jumps to a higher level at some instant INSIDE the
+# training part and stays there through the held-out part. An effect is excited by regimes
+# (reversals, speeds, poses) and raises the windows where they occur, not a whole stretch of
+# training and all of the held-out part; an effect that only the held-out part excites (an
+# extrapolation) raises the held-out part alone: both leave a training window stretch at the
+# old level. Thresholds: docs/diagnosis.md (measured on benchmark logs and the demo).
+STATIONARITY_WINDOWS = 40  # windows of the whole log (training + held-out) [-]
+STATIONARITY_MIN_AFTER = 3  # training windows after the change point, at least [-]
+STATIONARITY_RATIO = 2.0  # state-matched residual level after / before the change [-]
+STATIONARITY_EXCESS = 0.1  # and the excess over the old level, relative to the effort's rms [-]
+
+
+POS_BINS = 3
+N_CELLS = 14 * POS_BINS
+
+
+def _state_cells(pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, pos_range: tuple, v_scale: float,
+                 a_scale: float) -> np.ndarray:
+    """Operating-state cell of each sample [0..N_CELLS-1]: standstill (|v| < 5 % of v_scale) or
+    the speed's sign x 3 magnitude bins (5-30-60-100 %), times |acc| below / above 30 % of
+    a_scale, times ``POS_BINS`` equal bins of ``pos_range`` (gravity and other pose-dependent
+    loads change with the position: a stretch at new positions is not "the same state")."""
+    av = np.abs(vel) / max(v_scale, 1e-300)
+    mag = np.digitize(av, [0.05, 0.3, 0.6])  # 0 standstill, 1..3
+    sv = np.where(mag == 0, 0, np.where(vel > 0, mag, mag + 3))  # 0..6
+    lo, hi = pos_range
+    pb = np.clip(((pos - lo) / max(hi - lo, 1e-300) * POS_BINS).astype(int), 0, POS_BINS - 1)
+    return (sv * 2 + (np.abs(acc) > 0.3 * a_scale)) * POS_BINS + pb
+
+
+def _state_matched_rise(cells_a, r_a, cells_x, r_x, min_n: int = 10) -> tuple[float, float, float]:
+    """rms of stretch X relative to what stretch A's residual level per state cell predicts for
+    X's mix of states; the share of X's samples in cells both stretches visit; the rms excess
+    sqrt(mean(r_x^2) - predicted) over those samples [channel unit]."""
+    n_cells = N_CELLS
+    na = np.bincount(cells_a, minlength=n_cells)
+    msa = np.bincount(cells_a, weights=r_a * r_a, minlength=n_cells) / np.maximum(na, 1)
+    nx = np.bincount(cells_x, minlength=n_cells)
+    ssx = np.bincount(cells_x, weights=r_x * r_x, minlength=n_cells)
+    ok = (na >= min_n) & (nx >= min_n)
+    if not ok.any():
+        return 1.0, 0.0, 0.0
+    pred, ss, n = float(np.sum(nx[ok] * msa[ok])), float(np.sum(ssx[ok])), float(nx[ok].sum())
+    rise = math.sqrt(ss / pred) if pred > 0 else 1.0
+    return rise, n / max(float(nx.sum()), 1.0), math.sqrt(max(ss - pred, 0.0) / n)
+
+
+def _level_change(s_tr, r_tr: np.ndarray, s_he, r_he: np.ndarray, scale: float) -> dict:
+    """The strongest lasting, state-matched rise of the residual level that starts inside training.
+
+    For each candidate change time t_c on a grid of ``STATIONARITY_WINDOWS`` steps, with at
+    least ``STATIONARITY_MIN_AFTER`` steps of training on each side: A = training before
+    t_c, B = training after, C = held-out. Each stretch's residual is compared with A's in
+    the same operating states (``_state_cells``: standstill, speed sign and size,
+    acceleration), so an effect that some speeds or reversals excite raises B or C only as
+    far as those states are new; rise = min(ratio B / A, ratio C / A), counted where >= half
+    of B's and C's samples lie in states A visited; ``excess``: the smaller of B's and C's
+    rms excess over A's level, relative to ``scale`` (the measured channel's rms). Returns
+    {t_change [s], rise, coverage, excess}.
+    """
+    v_scale = float(np.percentile(np.abs(np.concatenate([s_tr.vel, s_he.vel])), 99))
+    a_scale = float(np.percentile(np.abs(np.concatenate([s_tr.acc, s_he.acc])), 99))
+    pos_all = np.concatenate([s_tr.pos, s_he.pos])
+    pr = (float(np.min(pos_all)), float(np.max(pos_all)))
+    c_tr = _state_cells(s_tr.pos, s_tr.vel, s_tr.acc, pr, v_scale, a_scale)
+    c_he = _state_cells(s_he.pos, s_he.vel, s_he.acc, pr, v_scale, a_scale)
+    t = s_tr.t
+    grid = np.linspace(float(t[0]), float(max(t[-1], s_he.t[-1])), STATIONARITY_WINDOWS + 1)[1:-1]
+    step = grid[1] - grid[0] if grid.size > 1 else math.inf
+    best = {"t_change": None, "rise": 1.0, "coverage": 0.0, "excess": 0.0}
+    for tc in grid:
+        if tc - t[0] < STATIONARITY_MIN_AFTER * step or t[-1] - tc < STATIONARITY_MIN_AFTER * step:
+            continue
+        a, b = t < tc, t >= tc
+        rb, cov_b, eb = _state_matched_rise(c_tr[a], r_tr[a], c_tr[b], r_tr[b])
+        rc, cov_c, ec = _state_matched_rise(c_tr[a], r_tr[a], c_he, r_he)
+        if min(cov_b, cov_c) < 0.5:
+            continue
+        rise = min(rb, rc)
+        if rise > best["rise"]:
+            best.update(t_change=float(tc), rise=rise, coverage=min(cov_b, cov_c),
+                        excess=min(eb, ec) / scale if scale > 0 else 0.0)
+    return best
+
+
+def _ci_text(ci) -> str:
+    return "[n/a]" if ci is None else f"[{ci[0]:.4g}, {ci[1]:.4g}]"
+
+
+def _flipped(s):
+    """A filtered log's t, vel, acc, measured in reversed time (t -> -t), for ``_level_change``."""
+    from types import SimpleNamespace
+    return SimpleNamespace(t=-s.t[::-1], pos=s.pos[::-1], vel=s.vel[::-1], acc=s.acc[::-1], measured=s.measured[::-1])
+
+
+def _stationarity(base: _Scored, ev: _Evaluator, reverse: bool = False) -> dict:
+    """Do the training and held-out parts come from the same plant?
+
+    ``_level_change`` on the residual of J, B, offset fitted on training, on the MEASURED
+    effort against the measured motion (the mechanics alone: a payload changes them, a
+    voltage limit or a delay of the current loop does not); and the same model re-matched
+    on the held-out part, for the reader (J, B, offset with 95 % intervals on each part).
+    """
+    views = []
+    for lg in (ev.raw_train, ev.raw_held):
+        cols = {c: lg.columns[c] for c in ("pos", "vel", "i_q", "effort") if lg.has(c)}
+        views.append(decimate_log(AxisLog.from_arrays(lg.t, cols, lg.meta), ev.cutoff_hz)[0])
+    tr, he = views
+    fit = fit_inverse(tr, cutoff_hz=ev.cutoff_hz)
+    s_tr, s_he = fit.filtered(tr), fit.filtered(he)
+    r_he = s_he.measured - fit.predict_filtered(s_he)
+    scale = _rms(np.concatenate([s_tr.measured, s_he.measured]))
+    if reverse:  # the held-out part came first: the same test in reversed time
+        lc = _level_change(_flipped(s_tr), fit.residual[::-1], _flipped(s_he), r_he[::-1], scale)
+        if lc["t_change"] is not None:
+            lc["t_change"] = -lc["t_change"]
+    else:
+        lc = _level_change(s_tr, fit.residual, s_he, r_he, scale)
+    same = not (lc["rise"] >= STATIONARITY_RATIO and lc["excess"] >= STATIONARITY_EXCESS)
+    out = {"same_plant": same, "channel": s_tr.channel, "level_change": lc,
+           "rule": {"windows": STATIONARITY_WINDOWS, "min_training_windows_after": STATIONARITY_MIN_AFTER,
+                    "rise": STATIONARITY_RATIO, "excess": STATIONARITY_EXCESS}}
+    try:
+        fit_h = fit_inverse(he, cutoff_hz=ev.cutoff_hz)
+        out["rematched"] = {n: {"train": fit.params[n], "held": fit_h.params[n],
+                                "train_ci95": fit.ci95.get(n), "held_ci95": fit_h.ci95.get(n)}
+                            for n in ("J", "B", "offset") if n in fit.params and n in fit_h.params}
+    except (DataError, ParameterError, ValueError) as exc:
+        out["rematched"] = None
+        out["rematched_reason"] = str(exc)
+    return out
+
+
 # --------------------------------------------------------------------------- suitability
 def check_suitable(log: AxisLog, what: str = "log") -> None:
     """Raise DataError / LogFormatError saying what the log lacks for a diagnosis.
@@ -1111,6 +1546,42 @@ def check_suitable(log: AxisLog, what: str = "log") -> None:
 
 
 # --------------------------------------------------------------------------- the diagnosis
+def _reversals(log: AxisLog, v_scale: float) -> tuple[int, float]:
+    """Speed reversals of a log (sign changes between excursions beyond 5 % of v_scale) and
+    the share of its samples beyond that speed."""
+    v = filtered_motion(log).vel
+    moving = np.abs(v) > 0.05 * v_scale
+    sg = np.sign(v[moving])
+    return int(np.sum(sg[1:] != sg[:-1])), float(np.mean(moving))
+
+
+def _time_split(log: AxisLog, holdout: float) -> tuple[AxisLog, AxisLog, str, bool]:
+    """(train, held, validation text, held_first): the last ``holdout`` of the log held out,
+    or the FIRST when the first part has no speed reversal and the rest does (and the first
+    ``holdout`` moves on at least half of its samples: a standstill validates nothing).
+
+    Friction changes sign with the speed: on a training part that never reverses it is
+    collinear with the offset (tau_c sign(v) = const), its fit is arbitrary and fails on a
+    held-out part that reverses (development log: Coulomb -197 % held-out, the log missed).
+    The choice uses the motion only (never the gap).
+    """
+    train, held = log.split(1.0 - holdout)
+    v_scale = float(np.percentile(np.abs(filtered_motion(log).vel), 99))
+    last = (train, held, f"time split: the last {holdout:.0%} of the log (t >= {held.t[0]:.6g} s) held out; "
+            f"fitted on the first {1 - holdout:.0%}", False)
+    try:
+        if _reversals(train, v_scale)[0] > 0 or _reversals(held, v_scale)[0] == 0:
+            return last
+        held2, train2 = log.split(holdout)
+        if _reversals(train2, v_scale)[0] == 0 or _reversals(held2, v_scale)[1] < 0.5:
+            return last
+    except (DataError, ParameterError):  # a part too short for the filter: keep the default
+        return last
+    return (train2, held2, f"time split: the first {holdout:.0%} of the log (t < {train2.t[0]:.6g} s) held out; "
+            f"fitted on the last {1 - holdout:.0%} (the first {1 - holdout:.0%} has no speed reversal, the rest "
+            "has: friction's sign change is identifiable only where the speed reverses)", True)
+
+
 def _scan(ev: _Evaluator, selected: list[_Form], forms: list[_Form]) -> tuple[_Form, _Scored]:
     """Best of a grid of linear forms by TRAINING residual (the held-out part is not used to choose)."""
     best = None
@@ -1124,6 +1595,55 @@ def _scan(ev: _Evaluator, selected: list[_Form], forms: list[_Form]) -> tuple[_F
     if best is None:
         raise DataError("no grid point could be fitted")
     return best
+
+
+def _voltage_saturation_scan(ev: _Evaluator, selected: list[_Form]) -> tuple[_Form, _Scored]:
+    """The voltage limit u_max of the replayed current loop: grid, then bounded refinement.
+
+    Grid: 0.5-0.95 of the unclipped replay's peak voltage on training, plus the largest
+    |u_q| the log itself shows on training (a clamped command plateaus there). Then a
+    bounded scalar search between the best point's neighbours, by TRAINING rss. The limit
+    must be found finely: where the drive runs at the limit, the current is set by the
+    headroom u_max - Ke w - R i, a few % of u_max (a grid point 1.4 % below the true limit
+    left a 25 V limit at 64 rad/s, 89 % of the held-out part at the limit, with no headroom:
+    held-out -115 %, a seed-83 benchmark log). Bonferroni factor: the grid's size.
+    """
+    u_peak = float(np.max(np.abs(ev.loop.replay(ev.raw_train, warmup=ev.warmups.get("train"))[1])))
+    grid = u_peak * np.array([0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95])
+    if ev.raw_train.has("u_q"):
+        u_log = float(np.nanmax(np.abs(ev.raw_train.columns["u_q"])))
+        if 0.3 * u_peak < u_log < u_peak:
+            grid = np.append(grid, u_log)
+    grid = np.unique(grid)
+    n = grid.size
+    scored = {}
+
+    def fit(u: float):
+        if u not in scored:
+            form = _voltage_saturation_form(ev, u, n)
+            scored[u] = (form, ev.evaluate(selected + [form]))
+        return scored[u]
+
+    rss = []
+    for u in grid:
+        try:
+            rss.append(fit(float(u))[1].rss_train)
+        except (DataError, ParameterError):
+            rss.append(math.inf)
+    k = int(np.argmin(rss))
+    if not math.isfinite(rss[k]):
+        raise DataError("no voltage limit of the grid could be fitted")
+    lo, hi = float(grid[max(k - 1, 0)]), float(grid[min(k + 1, n - 1)])
+
+    def cost(u: float) -> float:
+        try:
+            return fit(float(u))[1].rss_train
+        except (DataError, ParameterError):
+            return math.inf
+    if hi > lo:
+        optimize.minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3 * lo, "maxiter": 12})
+    best = min(scored, key=lambda u: scored[u][1].rss_train)
+    return scored[best]
 
 
 def _cogging_periods(ctx: _Context, base_fit: InverseFit, train: AxisLog) -> tuple[int, int, float]:
@@ -1185,12 +1705,13 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
         span = max(ctx.pos_hi - ctx.pos_lo, 1e-12)
         w_hi = min(0.05 * span, 0.5 if ctx.joint_type == "revolute" else 0.01 * span)
-        grid = np.geomspace(w_hi / 100, w_hi, 14)
-        dz, sc_dz = _scan(ev, selected, [_dead_zone_backlash(ctx, float(w), grid.size) for w in grid])
-        fl = _two_mass(ctx, "backlash")
-        sc_fl = ev.evaluate(selected + [fl])
-        # the better on TRAINING data (held-out is not used to choose)
-        return (dz, sc_dz) if sc_dz.rss_train < sc_fl.rss_train else (fl, sc_fl)
+        # the play alone: the two-mass spring below the split (a floating load coupled in the
+        # mean) was the false alarm on effect-free logs (25 %, docs/diagnosis.md)
+        return _play_scan(ev, ctx, selected, np.geomspace(w_hi / 100, w_hi, PLAY_WIDTHS))
+    if effect == "flexibility":  # without u_q: the exact resonance form in the gap's band (H18)
+        if not ctx.J > 0:
+            raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
+        return _resonance_scan(ctx, ev, selected, base)
     if effect in ("backlash", "flexibility"):
         if not ctx.J > 0:
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
@@ -1213,9 +1734,7 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
         f, sc = _scan(ev, selected, [_delay_form(ctx, float(d), grid.size) for d in grid])
         return f, sc
     if effect == "saturation" and ev.loop is not None:
-        u_peak = float(np.max(np.abs(ev.loop.replay(ev.raw_train)[1])))
-        grid = u_peak * np.array([0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95])
-        return _scan(ev, selected, [_voltage_saturation_form(ev, float(u), grid.size) for u in grid])
+        return _voltage_saturation_scan(ev, selected)
     if effect == "saturation":
         raw = np.abs(np.asarray(ev.train.columns[ctx.channel], dtype=float))
         raw = raw[np.isfinite(raw)]
@@ -1228,10 +1747,37 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
     raise ParameterError(f"effect {effect!r} unknown; valid options: {', '.join(EFFECT_NAMES)}")
 
 
+FRICTION_FORMS = ("coulomb_friction", "stribeck_friction")
+
+
+def _friction_choice(winners: list) -> tuple:
+    """The effect forward selection keeps: the significant one with the largest held-out
+    reduction, except between the two friction forms. Coulomb and Stribeck friction are two
+    shapes of one friction curve (a constant level vs one decaying with speed); when both
+    are significant, the one that fits the TRAINING part better goes first: their held-out
+    reductions differ by how the curve extrapolates to the held-out part's speeds, the
+    training fit by its shape. Measured on 57 development logs (seeds 5-83): the smaller
+    training rss names the hidden friction in 56, the larger held-out reduction in 54
+    (a Stribeck log whose held-out part stood still half the time went to Coulomb)."""
+    top = winners[0]
+    if top[0].effect in FRICTION_FORMS:
+        other = next((w for w in winners[1:] if w[0].effect in FRICTION_FORMS), None)
+        if other is not None and other[1] is not None and top[1] is not None \
+                and other[1].rss_train < top[1].rss_train:
+            return other
+    return top
+
+
 def _try(effect, ctx, ev, selected, current: _Scored, rule: SignificanceRule, notes: list):
     """Fit one effect on top of ``selected``; return (CandidateResult, scored or None, form)."""
     if effect == "delay" and _has_voltage_equation(ev.raw_train):
         return _try_voltage_delay(ctx, ev, selected, current, rule, notes)
+    if effect == "flexibility" and _flex_inputs(ev) is not None:
+        try:
+            return _try_flexibility(ctx, ev, selected, current, rule, notes)
+        except (DataError, ParameterError, ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            notes.append(f"flexibility: not fitted on its evidence band ({exc})")
+            return CandidateResult(effect, {}, None, None, False, reason=f"not identifiable: {exc}"), None, None
     if effect == "cogging" and ev.raw_train.has("i_q") and ctx.joint_type == "revolute":
         try:
             return _try_wide_cogging(ctx, ev, selected, current, rule, notes)
@@ -1303,10 +1849,9 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
     check_range("diagnose", "band", band, 0.02, 0.2)
     check_suitable(log, "log")
     notes: list[str] = []
+    held_first = False
     if validate is None:
-        train, held = log.split(1.0 - holdout)
-        validation = (f"time split: the last {holdout:.0%} of the log "
-                      f"(t >= {held.t[0]:.6g} s) held out; fitted on the first {1 - holdout:.0%}")
+        train, held, validation, held_first = _time_split(log, holdout)
     else:
         check_suitable(validate, "validation log")
         train, held = log, validate
@@ -1315,6 +1860,9 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
     dt_log = float(np.median(np.diff(train.t)))
     fc = band / dt_log  # the band the gap is measured in: default fs / 20 (the inverse model's)
     orig_train, orig_held = train, held
+    # a time split: each part's replays continue from the part before it
+    warmups = {"train": held if held_first else None, "held": None if held_first else train} \
+        if validate is None else {}
     loop, why = command_loop(train)
     loop_h = command_loop(held)[0] if loop is not None else None
     loop_design = loop  # datasheet R, L (L sets the current loop's design bandwidth)
@@ -1322,7 +1870,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
     if loop is not None and loop_h is not None and train.has("u_q") and train.has("i_q"):
         # re-match R, L of the current loop: the inverse model's voltage equation on training
         m = loop.rematched(train)
-        views = _stable_views(train, held, m, replace(loop_h, R=m.R, L=m.L))
+        views = _stable_views(train, held, m, replace(loop_h, R=m.R, L=m.L), warmups)
         if views is not None:
             loop, loop_h = m, replace(loop_h, R=m.R, L=m.L)
             notes.append(f"current loop re-matched from u_q: R = {m.R:.4g} ohm, L = {m.L:.4g} H")
@@ -1330,7 +1878,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
             notes.append(f"current loop re-matched from u_q (R = {m.R:.4g} ohm, L = {m.L:.4g} H) replays unstable: "
                          "nominal R, L kept")
     if loop is not None and loop_h is not None and views is None:
-        views = _stable_views(train, held, loop, loop_h)
+        views = _stable_views(train, held, loop, loop_h, warmups)
         if views is None:
             notes.append("the nominal current loop replays unstable: the gap is measured on i_q instead")
             loop = None
@@ -1360,12 +1908,29 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
         notes.append(f"fitted and scored on the {fc:.4g} Hz band, decimated by {m_tr} (training) / {m_h} (held-out)")
     ev = _Evaluator(train, held, rng, particles=particles, iterations=iterations, cutoff_hz=fc)
     ev.raw_train, ev.raw_held, ev.loop, ev.loop_design = orig_train, orig_held, loop, loop_design
+    ev.warmups = warmups
     base = ev.evaluate([])
     ctx = replace(_context(train, base.fit, dt_log), passes=2 if m_tr > 1 else 1)
     s_held = base.fit.filtered(held)
     unit = {"i_q": "A"}.get(ctx.channel, "N" if ctx.joint_type == "prismatic" else "N m")
     measured_rms = _rms(s_held.measured)
 
+    try:
+        stationarity = _stationarity(base, ev, reverse=held_first)
+    except (DataError, ParameterError, ValueError) as exc:
+        stationarity = {"same_plant": None, "reason": f"not checked: {exc}"}
+    changed = ""
+    if stationarity.get("same_plant") is False:
+        lc = stationarity["level_change"]
+        changed = (f"not judged: the plant changed (the {stationarity['channel']} residual of the model fitted on "
+                   f"training rose {lc['rise']:.1f}x at t = {lc['t_change']:.4g} s in the same operating states "
+                   f"and stayed there through the held-out part)")
+        jr = (stationarity.get("rematched") or {}).get("J")
+        jtxt = (f"; J re-matched on the held-out part {jr['held']:.4g} {_ci_text(jr['held_ci95'])} vs "
+                f"{jr['train']:.4g} {_ci_text(jr['train_ci95'])} on training" if jr else "")
+        notes.append(f"NOT A DIAGNOSIS: training and held-out parts do not come from the same plant: {changed[12:]}"
+                     f"{jtxt}; no effect is blamed for that; diagnose a stationary stretch of the log (or pass "
+                     "--validate with a log of the same plant)")
     current, selected, sel_names, rounds = base, [], [], []
     first_round: list[CandidateResult] = []
     remaining = list(candidates)
@@ -1382,9 +1947,14 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
                        "tried": [{"effect": r.effect, "reduction": r.reduction, "significant": r.significant}
                                  for r, _, _ in tried]})
         winners = [x for x in tried if x[0].significant]
+        if changed:  # a plant change: what each effect would have removed is reported, none is selected
+            first_round = [replace(r, significant=False, reason="; ".join(x for x in (changed, r.reason) if x))
+                           for r in first_round]
+            rounds[-1]["tried"] = [dict(x, significant=False) for x in rounds[-1]["tried"]]
+            break
         if not winners:
             break
-        res, sc, form = winners[0]
+        res, sc, form = _friction_choice(winners)
         selected.append(form)
         sel_names.append(res.effect)
         current = sc
@@ -1416,8 +1986,11 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
         by_frequency_after=gap_by_frequency(r1, ctx.dt), rounds=rounds,
         matched={"baseline": matched_base, "final": matched, "cutoff_hz": ctx.fc, "fits": ev.fits,
                  "rule": {"min_reduction": rule.min_reduction, "min_reduction_dynamic": rule.min_reduction_dynamic,
+                          "min_reduction_flex": rule.min_reduction_flex,
+                          "min_reduction_voltage_delay": rule.min_reduction_voltage_delay,
                           "alpha": rule.alpha, "require_ci": rule.require_ci}},
-        notes=notes, t=s_held.t, pos=s_held.pos, residual_before=r0, residual_after=r1, regimes=split, dt=ctx.dt)
+        notes=notes, stationarity=stationarity, t=s_held.t, pos=s_held.pos, residual_before=r0, residual_after=r1,
+        regimes=split, dt=ctx.dt)
 
 
 # --------------------------------------------------------------------------- output
@@ -1478,7 +2051,12 @@ def format_summary(diag: GapDiagnosis, width: int = 80) -> str:
         ps = ", ".join(f"{k}={v:.3g}" for k, v in list(c.params.items())[:3])
         lines.append(f"  {c.effect:<38}{_pct(c.reduction):>9}  {'yes' if c.significant else 'no':<7}  {ps}"[:width])
     sel = " + ".join(diag.selected) if diag.selected else "none (nothing significant beyond noise)"
-    lines += ["", f"SELECTED: {sel}"]
+    st = diag.stationarity or {}
+    if st.get("same_plant") is False:
+        lc = st["level_change"]
+        sel = (f"NOT DIAGNOSED: the plant changed at t ~ {lc['t_change']:.3g} s (residual level x{lc['rise']:.1f} "
+               "in the same operating states): no effect is blamed; diagnose a stationary stretch")
+    lines += ["", *textwrap.wrap(f"SELECTED: {sel}", width, subsequent_indent="  ")]
     return "\n".join(line[:width] for line in lines)
 
 

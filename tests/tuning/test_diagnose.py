@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from servotwin.cli import main as cli_main
-from tuning.diagnose import FORMAT, SignificanceRule, check_suitable, diagnose, f_test, write_report
+from tuning.diagnose import FORMAT, SignificanceRule, check_suitable, diagnose, f_test, format_summary, write_report
 from tuning.diagnose import _voltage_delay  # the delay evidence, tested against a closed form
 from twin.axislog import AxisLog, write_axis_log
 from twin.errors import DataError, LogFormatError, ParameterError
@@ -240,28 +240,48 @@ def test_reduced_gap_benchmark_one_log_per_effect():
         assert res["per_effect"][lab]["top1"] == 1.0
 
 
-def test_dead_zone_backlash_window_and_impulse_match_constant_acceleration_reversal():
-    from tuning.diagnose import _dead_zone_basis
-    # Motor at +a then -a (a torque reversal at t0 = 0.5 s); the load coasts at v0 from t0
-    # while the motor crosses the play: relative travel a (t - t0)^2 / 2 reaches the width
-    # after tau = sqrt(2 width / a) (closed form).
+def test_play_basis_flight_and_impact_match_constant_acceleration_reversal():
+    from tuning.diagnose import _play_basis
+    # Motor at +a then -a (a torque reversal at t0 = 0.5 s): the load, pressed against the
+    # + side by the first sample's acceleration, coasts at v0 from t0 while the motor
+    # crosses the play: relative travel a (t - t0)^2 / 2 reaches the width after
+    # tau = sqrt(2 width / a) (closed form).
     dt, a, width = 1e-4, 200.0, 0.05
     t = np.arange(10000) * dt
     acc = np.where(t < 0.5, a, -a)
     vel = np.cumsum(acc) * dt
-    pos = np.cumsum(vel) * dt
-    b = _dead_zone_basis(pos, vel, acc, width, dt, 0.02 * a)
-    inside = np.flatnonzero(b == a)  # -acc in the window
+    b = _play_basis(vel, acc, dt, 0.5 * width)
+    inside = np.flatnonzero(b == a)  # -acc in flight
     tau = math.sqrt(2 * width / a)
-    # window start at the sign change, length tau within 2 samples (discrete integration)
+    # flight from the first decelerating sample, length tau within 2 samples (Euler sums)
     assert inside[0] == 5000
     assert abs(inside.size * dt - tau) < 2 * dt
     # at contact one impulse brings the load to the motor's speed: it returns exactly the
-    # momentum the window took out (area 0 to rounding), so the band sees a time shift
+    # momentum the flight took out (area 0 to rounding), and the contact then holds
     assert abs(np.sum(b) * dt) < 1e-9 * a
     assert np.count_nonzero(b) == inside.size + 1
-    # no reversal, no term
-    assert not np.any(_dead_zone_basis(pos[:4000], vel[:4000], acc[:4000], width, dt, 0.02 * a))
+    # no reversal, no term; a start against the - side (first acceleration negative) too
+    assert not np.any(_play_basis(vel[:4000], acc[:4000], dt, 0.5 * width))
+    assert not np.any(_play_basis(-vel[:4000], -acc[:4000], dt, 0.5 * width))
+
+
+@pytest.mark.slow
+def test_backlash_play_width_and_load_inertia_on_a_benchmark_log():
+    from bench.gap_benchmark import make_log
+    # the third log of generator seed 11 (2 kHz): play 0.1186 rad, J_load 1.98e-4 kg m^2.
+    # Before the play form (dead zone from each reversal + the two-mass form below the
+    # split) backlash scored -27 % held-out (missed); the play form integrated at the log
+    # rate finds it (measured 71-80 % held-out, width 0.98-1.04x, J_load 0.92-0.95x).
+    rng = np.random.default_rng(11)
+    log = [make_log("backlash", rng) for _ in range(3)][-1]
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("backlash", "flexibility"))
+    assert d.selected[:1] == ["backlash"]
+    bl = next(c for c in d.candidates if c.effect == "backlash")
+    assert bl.reduction >= 0.5  # well above the 20 % rule (measured 71-80 %)
+    # physical parameters within 15 %: the width grid is refined to 1 % and J_load is linear,
+    # the rest is encoder quantization, current noise and the impacts' sub-sample timing
+    assert bl.params["width"] == pytest.approx(0.11858, rel=0.15)
+    assert bl.params["J_load"] == pytest.approx(1.977e-4, rel=0.15)
 
 
 def test_two_mass_split_is_three_times_the_speed_loop_bandwidth():
@@ -275,13 +295,140 @@ def test_two_mass_split_is_three_times_the_speed_loop_bandwidth():
 
 
 @pytest.mark.slow
-def test_backlash_log_is_reported_as_backlash_not_flexibility():
+def test_backlash_log_is_not_taken_for_flexibility():
     from bench.gap_benchmark import make_log
     # seed 83's first backlash log (play 0.065 rad, J_load 3.1e-5 kg m^2, 8 kHz): before H17
-    # the unrestricted two-mass form took it for a 27 Hz "flexibility"; measured now:
-    # backlash (floating-load form) 24 % held-out, flexibility above the split 9 %.
+    # the unrestricted two-mass form took it for a 27 Hz "flexibility"; restricted above the
+    # split it removes 9 %. Backlash itself is missed here now: the play form removes 14 %
+    # (even the true width only 13 %); the two-mass form below the split found it at 24 %
+    # but was dropped for backlash (a 25 % false alarm on an effect-free log, docs).
     log = make_log("backlash", np.random.default_rng(83))
     d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("backlash", "flexibility"))
-    assert d.selected and d.selected[0] == "backlash"
+    assert "flexibility" not in d.selected
     first = {c.effect: c for c in d.candidates}
-    assert first["backlash"].reduction >= 0.20  # the significance rule's own 20 % for these forms
+    assert first["flexibility"].reduction < 0.20  # below the 20 % rule of the dynamic forms
+
+
+def _j_step_log(step_at: float, factor: float, T=8000, dt=5e-4, tau_c=0.05, noise=0.002, seed=0):
+    """``_sine_log``'s rigid axis with Coulomb friction whose inertia jumps by ``factor`` at
+    ``step_at`` of the log (a payload picked), closed form."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) * dt
+    w = 2 * np.pi * 1.3
+    pos = 20 * np.sin(w * t) + 5 * np.sin(3.1 * w * t)
+    vel = 20 * w * np.cos(w * t) + 5 * 3.1 * w * np.cos(3.1 * w * t)
+    acc = -20 * w * w * np.sin(w * t) - 5 * (3.1 * w) ** 2 * np.sin(3.1 * w * t)
+    J = np.where(t >= step_at * t[-1], factor * 2e-4, 2e-4)
+    tau = J * acc + 1e-3 * vel + tau_c * np.tanh(vel / 0.2)
+    i_q = tau / 0.5 + noise * rng.standard_normal(T)
+    return AxisLog.from_arrays(t, {"pos": pos, "i_q": i_q}, {"side": "motor", "motor": {"kt": 0.5}})
+
+
+@pytest.mark.slow
+def test_plant_change_between_training_and_held_out_is_not_blamed_on_an_effect():
+    cands = ("coulomb_friction", "stribeck_friction", "gravity")
+    # J doubles at 60 % of the log: the last 10 % of training and all of the held-out part
+    # (the last 30 %) come from the heavier plant, as in `servotwin demo` (payload at 11.1 s
+    # of 18.4 s, held-out from 12.9 s)
+    d = diagnose(_j_step_log(0.6, 2.0), None, rng=np.random.default_rng(1), candidates=cands)
+    st = d.to_dict()["stationarity"]
+    assert st["same_plant"] is False and d.selected == []
+    # dated on the grid (1/40 of the filtered span, ~0.1 s): a grid time just before the true
+    # 2.4 s leaves a few old-plant samples in B, so the best lies within 2 steps before it
+    # (measured 2.29 s)
+    assert 2.4 - 0.2 <= st["level_change"]["t_change"] <= 2.4 + 1e-9
+    # the rule: rise >= 2 and an excess >= 10 % of the effort's rms (measured 4.9 and 52 %)
+    assert st["level_change"]["rise"] >= 2.0 and st["level_change"]["excess"] >= 0.1
+    j = st["rematched"]["J"]
+    # held-out part: the new plant alone, noise 0.002 A over ~2.4e3 samples: J within 2 %
+    # (measured 4.000e-4); training mixes both plants, so its interval lies below the held-out's
+    assert j["held"] == pytest.approx(4e-4, rel=0.02) and j["train_ci95"][1] < j["held_ci95"][0]
+    assert any(n.startswith("NOT A DIAGNOSIS") for n in d.notes)
+    assert all(not c.significant and "plant changed" in c.reason for c in d.candidates)
+    assert "NOT DIAGNOSED" in format_summary(d)
+    # the same axis without the step: one plant, and its Coulomb friction is found
+    d0 = diagnose(_j_step_log(0.6, 1.0), None, rng=np.random.default_rng(1), candidates=cands)
+    assert d0.stationarity["same_plant"] is True and d0.selected[:1] == ["coulomb_friction"]
+
+
+def test_held_out_replay_continues_from_the_training_part():
+    from bench.gap_benchmark import make_log
+    from tuning.diagnose import command_loop
+
+    log = make_log("saturation", np.random.default_rng(5), duration=1.0, dt=5e-4)
+    tr, he = log.split(0.7)
+    loop, _ = command_loop(log)
+    u_max = 0.7 * float(np.max(np.abs(log.columns["u_q"])))
+    full_i, full_u = loop.replay(log, u_max, 2e-4)
+    i, u = loop.replay(he, u_max, 2e-4, warmup=tr)
+    # the same recursion over the same samples: identical to the whole log's replay (exact)
+    np.testing.assert_array_equal(i, full_i[tr.t.size:])
+    np.testing.assert_array_equal(u, full_u[tr.t.size:])
+
+
+@pytest.mark.slow
+def test_voltage_limit_found_on_a_log_at_the_limit_most_of_the_time():
+    from bench.gap_benchmark import LABELS, make_log
+    # development seed 83, first saturation log: u_max 25.04 V, at the limit 46 % of training
+    # and 89 % of the held-out part (64 rad/s, Ke w = 24.7 V). Before: a cold replay of the
+    # held-out part (integrator at 0 while clamped) and a 5 %-step grid (24.70 V) gave -115 %.
+    log = make_log("saturation", np.random.default_rng([83, LABELS.index("saturation"), 0]))
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("saturation", "delay", "coulomb_friction"))
+    assert d.selected[:1] == ["saturation"]
+    c = d.candidates[0]
+    # refined to within 0.1 % of the true limit (measured 25.034 V) and almost all of the gap
+    assert c.params["u_max"] == pytest.approx(25.04, rel=1e-3) and c.reduction > 0.9
+
+
+@pytest.mark.slow
+def test_delay_found_where_inductance_is_barely_excited():
+    from bench.gap_benchmark import LABELS, make_log
+    # development seed 7, first delay log: 0.385 + 0.198 ms, training at near-constant speed,
+    # so L at the fitted delay is -0.1 mH with an interval [-0.9, 0.7] mH (not physical only
+    # if the interval lies below 0); before, "L <= 0: non-physical" dropped the 73 % delay
+    log = make_log("delay", np.random.default_rng([7, LABELS.index("delay"), 0]))
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("delay", "coulomb_friction", "saturation"))
+    assert d.selected[:1] == ["delay"]
+    c = d.candidates[0]
+    # the voltage equation's grid + bounded refinement (0.02 sample): within 0.1 sample of
+    # the true 0.583 ms at 4 kHz (measured 0.584 ms)
+    assert c.params["delay"] == pytest.approx(0.583e-3, abs=0.1 * 2.5e-4)
+
+
+@pytest.mark.slow
+def test_flexibility_above_the_gap_band_is_found_on_its_evidence_band():
+    import ast
+
+    from bench.gap_benchmark import make_log
+    # a 2 kHz benchmark log whose load resonance (106.3 Hz, zeta 0.095, J_load 4.2e-5) lies
+    # above the gap's band (~100 Hz): before H18 nothing was significant there (flexibility
+    # -0 % held-out: the integrated two-mass form); measured now: flexibility first, 44 %
+    # of the held-out output error removed on its band (19-200 Hz), f0 106.4 Hz
+    log = make_log("flexibility", np.random.default_rng(114))
+    d = diagnose(log, None, rng=np.random.default_rng(0))
+    assert d.selected[:1] == ["flexibility"]
+    fl = next(c for c in d.candidates if c.effect == "flexibility")
+    truth = ast.literal_eval(log.meta["source"].split("flexibility ", 1)[1])
+    f_true = math.sqrt(truth["stiffness"] / truth["J_load"]) / (2 * math.pi)
+    # f0 within 3 % (measured 0.1 %: the peak is the evidence), J_load within 20 % (measured
+    # 9 %: rho and J share the band's gain)
+    assert fl.params["f_load_hz"] == pytest.approx(f_true, rel=0.03)
+    assert fl.params["J_load"] == pytest.approx(truth["J_load"], rel=0.2)
+    assert fl.reduction >= 0.2 and fl.p_value < 1e-3 and fl.ci_ok
+def test_friction_forms_are_ranked_by_their_training_fit():
+    from bench.gap_benchmark import make_log
+    # the 6th log of `gap_benchmark.py --seed 47 --per-effect 3` (a development seed), from the
+    # generator's recorded state: Stribeck friction tau_s 0.152 N m, v_s 14.3 rad/s, exponential;
+    # its held-out part stands still half the time. Both friction forms are significant;
+    # Stribeck fits training 3.3x better (rss), Coulomb extrapolates to the standstill better
+    # (54 % vs 46 % held-out): ranked by held-out reduction it was reported as Coulomb.
+    rng = np.random.default_rng()
+    rng.bit_generator.state = {"bit_generator": "PCG64", "state": {
+        "state": 327819339816821460289551725575615295142, "inc": 335126774553957544239705392126533740537},
+        "has_uint32": 0, "uinteger": 1432131079}
+    log = make_log("stribeck_friction", rng)
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("coulomb_friction", "stribeck_friction"))
+    first = {c.effect: c for c in d.candidates}
+    assert first["coulomb_friction"].significant and first["stribeck_friction"].significant
+    assert first["coulomb_friction"].reduction > first["stribeck_friction"].reduction  # held-out favours Coulomb
+    assert d.selected[:1] == ["stribeck_friction"]
