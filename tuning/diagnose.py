@@ -36,7 +36,9 @@ Pipeline (``diagnose``):
      channel shifted in time (``delay_signal``: the drive applies the command ``d``
      later, or measures motion ``d`` late), ``d`` scanned;
    - ``saturation``: the effort channel clipped (``saturate_signal``: a logged command
-     beyond the limit produced only the limit's torque), the limit scanned.
+     beyond the limit produced only the limit's torque), the limit scanned; on the command
+     channel the replayed loop's voltage clipped, scanned and refined
+     (``_voltage_saturation_scan``).
 
    Terms are *parallel filtered*: each extra torque is passed through the same
    zero-phase filter as the measured effort (the IDIM practice), so a ripple or a
@@ -55,7 +57,16 @@ Pipeline (``diagnose``):
    re-tests the others on top of it (except those that did not apply, or neither fitted
    the training data, p >= 0.5, nor reduced the held-out gap), and stops when none is
    significant (``none`` if nothing was kept).
+   Between the two friction forms the better TRAINING fit goes first (``_friction_choice``).
+   Before any effect is selected, ``_stationarity`` asks whether training and held-out
+   parts come from the same plant (a state-matched rise of the baseline's residual that
+   starts inside training and lasts through the held-out part); if not, no effect is
+   blamed (``selected`` stays empty, a note and ``stationarity`` say why).
 5. **How far**: baseline vs final gap, overall and per regime, on held-out data.
+
+Held-out part: ``validate``, or a time split (``_time_split``: the last ``holdout``, or the
+first when only the rest reverses); replays of the current loop continue from the part
+before (``_CommandLoop.replay(warmup=)``).
 
 The report follows ``shared/spec/gap-report.md`` (``gap-diagnosis/1``).
 """
