@@ -1189,7 +1189,7 @@ def _level_change(s_tr, r_tr: np.ndarray, s_he, r_he: np.ndarray, scale: float) 
     far as those states are new; rise = min(ratio B / A, ratio C / A), counted where >= half
     of B's and C's samples lie in states A visited; ``excess``: the smaller of B's and C's
     rms excess over A's level, relative to ``scale`` (the measured channel's rms). Returns
-    {t_change [s], rise, coverage, excess}.
+    {t_change [s], rise, coverage, excess, judged (some t_c had the coverage)}.
     """
     v_scale = float(np.percentile(np.abs(np.concatenate([s_tr.vel, s_he.vel])), 99))
     a_scale = float(np.percentile(np.abs(np.concatenate([s_tr.acc, s_he.acc])), 99))
@@ -1200,7 +1200,7 @@ def _level_change(s_tr, r_tr: np.ndarray, s_he, r_he: np.ndarray, scale: float) 
     t = s_tr.t
     grid = np.linspace(float(t[0]), float(max(t[-1], s_he.t[-1])), STATIONARITY_WINDOWS + 1)[1:-1]
     step = grid[1] - grid[0] if grid.size > 1 else math.inf
-    best = {"t_change": None, "rise": 1.0, "coverage": 0.0, "excess": 0.0}
+    best = {"t_change": None, "rise": 1.0, "coverage": 0.0, "excess": 0.0, "judged": False}
     for tc in grid:
         if tc - t[0] < STATIONARITY_MIN_AFTER * step or t[-1] - tc < STATIONARITY_MIN_AFTER * step:
             continue
@@ -1209,6 +1209,7 @@ def _level_change(s_tr, r_tr: np.ndarray, s_he, r_he: np.ndarray, scale: float) 
         rc, cov_c, ec = _state_matched_rise(c_tr[a], r_tr[a], c_he, r_he)
         if min(cov_b, cov_c) < 0.5:
             continue
+        best["judged"] = True
         rise = min(rb, rc)
         if rise > best["rise"]:
             best.update(t_change=float(tc), rise=rise, coverage=min(cov_b, cov_c),
@@ -1250,7 +1251,7 @@ def _stationarity(base: _Scored, ev: _Evaluator, reverse: bool = False) -> dict:
     else:
         lc = _level_change(s_tr, fit.residual, s_he, r_he, scale)
     same = not (lc["rise"] >= STATIONARITY_RATIO and lc["excess"] >= STATIONARITY_EXCESS)
-    out = {"same_plant": same, "channel": s_tr.channel, "level_change": lc,
+    out = {"same_plant": same if lc["judged"] else None, "channel": s_tr.channel, "level_change": lc,
            "rule": {"windows": STATIONARITY_WINDOWS, "min_training_windows_after": STATIONARITY_MIN_AFTER,
                     "rise": STATIONARITY_RATIO, "excess": STATIONARITY_EXCESS}}
     try:
@@ -1261,6 +1262,9 @@ def _stationarity(base: _Scored, ev: _Evaluator, reverse: bool = False) -> dict:
     except (DataError, ParameterError, ValueError) as exc:
         out["rematched"] = None
         out["rematched_reason"] = str(exc)
+    if not lc["judged"]:
+        out["reason"] = ("not judged: no change time leaves half of the later stretches in operating states "
+                         "(speed, acceleration, position cells, >= 10 samples) the earlier training visited")
     return out
 
 
