@@ -1131,19 +1131,17 @@ def _ci_ok(form: _Form, fit: InverseFit) -> tuple[bool | None, str]:
 
 # --------------------------------------------------------------------------- stationarity
 # A plant change (a payload picked, a gear exchanged) is no unmodelled effect. Its trace: the
-# residual of the model fitted on training jumps to a higher level at some instant INSIDE the
-# training part and stays there through the held-out part. An effect is excited by regimes
-# (reversals, speeds, poses) and raises the windows where they occur, not a whole stretch of
-# training and all of the held-out part; an effect that only the held-out part excites (an
-# extrapolation) raises the held-out part alone: both leave a training window stretch at the
-# old level. Thresholds: docs/diagnosis.md (measured on benchmark logs and the demo).
-STATIONARITY_WINDOWS = 40  # windows of the whole log (training + held-out) [-]
-STATIONARITY_MIN_AFTER = 3  # training windows after the change point, at least [-]
+# residual of the model fitted on training rises at some instant INSIDE the training part, in
+# the operating states (speed, acceleration, position) the earlier training visited, and stays
+# up through the held-out part. An effect is excited by states, so it raises the residual in
+# the same states before and after any instant alike; an effect that only the held-out part
+# excites (an extrapolation) lies in new states, which are not compared. Thresholds:
+# docs/diagnosis.md (measured on benchmark logs, the demo, closed-form J steps).
+STATIONARITY_WINDOWS = 40  # change times tried: a grid of 1/40 of the log [-]
+STATIONARITY_MIN_AFTER = 3  # grid steps of training on each side of a change time, at least [-]
 STATIONARITY_RATIO = 2.0  # state-matched residual level after / before the change [-]
 STATIONARITY_EXCESS = 0.1  # and the excess over the old level, relative to the effort's rms [-]
-
-
-POS_BINS = 3
+POS_BINS = 3  # position bins of the state cells
 N_CELLS = 14 * POS_BINS
 
 
@@ -1185,8 +1183,8 @@ def _level_change(s_tr, r_tr: np.ndarray, s_he, r_he: np.ndarray, scale: float) 
     least ``STATIONARITY_MIN_AFTER`` steps of training on each side: A = training before
     t_c, B = training after, C = held-out. Each stretch's residual is compared with A's in
     the same operating states (``_state_cells``: standstill, speed sign and size,
-    acceleration), so an effect that some speeds or reversals excite raises B or C only as
-    far as those states are new; rise = min(ratio B / A, ratio C / A), counted where >= half
+    acceleration, position), so an effect that some speeds, reversals or poses excite
+    raises B or C only as far as those states are new; rise = min(ratio B / A, ratio C / A), counted where >= half
     of B's and C's samples lie in states A visited; ``excess``: the smaller of B's and C's
     rms excess over A's level, relative to ``scale`` (the measured channel's rms). Returns
     {t_change [s], rise, coverage, excess, judged (some t_c had the coverage)}.
@@ -1224,7 +1222,8 @@ def _ci_text(ci) -> str:
 def _flipped(s):
     """A filtered log's t, vel, acc, measured in reversed time (t -> -t), for ``_level_change``."""
     from types import SimpleNamespace
-    return SimpleNamespace(t=-s.t[::-1], pos=s.pos[::-1], vel=s.vel[::-1], acc=s.acc[::-1], measured=s.measured[::-1])
+    return SimpleNamespace(t=-s.t[::-1], pos=s.pos[::-1], vel=s.vel[::-1], acc=s.acc[::-1],
+                           measured=s.measured[::-1])
 
 
 def _stationarity(base: _Scored, ev: _Evaluator, reverse: bool = False) -> dict:
