@@ -39,7 +39,9 @@ Pipeline (``diagnose``):
      channel shifted in time (``delay_signal``: the drive applies the command ``d``
      later, or measures motion ``d`` late), ``d`` scanned;
    - ``saturation``: the effort channel clipped (``saturate_signal``: a logged command
-     beyond the limit produced only the limit's torque), the limit scanned.
+     beyond the limit produced only the limit's torque), the limit scanned; on the command
+     channel the replayed loop's voltage clipped, scanned and refined
+     (``_voltage_saturation_scan``).
 
    Terms are *parallel filtered*: each extra torque is passed through the same
    zero-phase filter as the measured effort (the IDIM practice), so a ripple or a
@@ -58,7 +60,16 @@ Pipeline (``diagnose``):
    re-tests the others on top of it (except those that did not apply, or neither fitted
    the training data, p >= 0.5, nor reduced the held-out gap), and stops when none is
    significant (``none`` if nothing was kept).
+   Between the two friction forms the better TRAINING fit goes first (``_friction_choice``).
+   Before any effect is selected, ``_stationarity`` asks whether training and held-out
+   parts come from the same plant (a state-matched rise of the baseline's residual that
+   starts inside training and lasts through the held-out part); if not, no effect is
+   blamed (``selected`` stays empty, a note and ``stationarity`` say why).
 5. **How far**: baseline vs final gap, overall and per regime, on held-out data.
+
+Held-out part: ``validate``, or a time split (``_time_split``: the last ``holdout``, or the
+first when only the rest reverses); replays of the current loop continue from the part
+before (``_CommandLoop.replay(warmup=)``).
 
 The report follows ``shared/spec/gap-report.md`` (``gap-diagnosis/1``).
 """
@@ -1378,19 +1389,17 @@ def _ci_ok(form: _Form, fit: InverseFit) -> tuple[bool | None, str]:
 
 # --------------------------------------------------------------------------- stationarity
 # A plant change (a payload picked, a gear exchanged) is no unmodelled effect. Its trace: the
-# residual of the model fitted on training jumps to a higher level at some instant INSIDE the
-# training part and stays there through the held-out part. An effect is excited by regimes
-# (reversals, speeds, poses) and raises the windows where they occur, not a whole stretch of
-# training and all of the held-out part; an effect that only the held-out part excites (an
-# extrapolation) raises the held-out part alone: both leave a training window stretch at the
-# old level. Thresholds: docs/diagnosis.md (measured on benchmark logs and the demo).
-STATIONARITY_WINDOWS = 40  # windows of the whole log (training + held-out) [-]
-STATIONARITY_MIN_AFTER = 3  # training windows after the change point, at least [-]
+# residual of the model fitted on training rises at some instant INSIDE the training part, in
+# the operating states (speed, acceleration, position) the earlier training visited, and stays
+# up through the held-out part. An effect is excited by states, so it raises the residual in
+# the same states before and after any instant alike; an effect that only the held-out part
+# excites (an extrapolation) lies in new states, which are not compared. Thresholds:
+# docs/diagnosis.md (measured on benchmark logs, the demo, closed-form J steps).
+STATIONARITY_WINDOWS = 40  # change times tried: a grid of 1/40 of the log [-]
+STATIONARITY_MIN_AFTER = 3  # grid steps of training on each side of a change time, at least [-]
 STATIONARITY_RATIO = 2.0  # state-matched residual level after / before the change [-]
 STATIONARITY_EXCESS = 0.1  # and the excess over the old level, relative to the effort's rms [-]
-
-
-POS_BINS = 3
+POS_BINS = 3  # position bins of the state cells
 N_CELLS = 14 * POS_BINS
 
 
@@ -1432,11 +1441,11 @@ def _level_change(s_tr, r_tr: np.ndarray, s_he, r_he: np.ndarray, scale: float) 
     least ``STATIONARITY_MIN_AFTER`` steps of training on each side: A = training before
     t_c, B = training after, C = held-out. Each stretch's residual is compared with A's in
     the same operating states (``_state_cells``: standstill, speed sign and size,
-    acceleration), so an effect that some speeds or reversals excite raises B or C only as
-    far as those states are new; rise = min(ratio B / A, ratio C / A), counted where >= half
+    acceleration, position), so an effect that some speeds, reversals or poses excite
+    raises B or C only as far as those states are new; rise = min(ratio B / A, ratio C / A), counted where >= half
     of B's and C's samples lie in states A visited; ``excess``: the smaller of B's and C's
     rms excess over A's level, relative to ``scale`` (the measured channel's rms). Returns
-    {t_change [s], rise, coverage, excess}.
+    {t_change [s], rise, coverage, excess, judged (some t_c had the coverage)}.
     """
     v_scale = float(np.percentile(np.abs(np.concatenate([s_tr.vel, s_he.vel])), 99))
     a_scale = float(np.percentile(np.abs(np.concatenate([s_tr.acc, s_he.acc])), 99))
@@ -1447,7 +1456,7 @@ def _level_change(s_tr, r_tr: np.ndarray, s_he, r_he: np.ndarray, scale: float) 
     t = s_tr.t
     grid = np.linspace(float(t[0]), float(max(t[-1], s_he.t[-1])), STATIONARITY_WINDOWS + 1)[1:-1]
     step = grid[1] - grid[0] if grid.size > 1 else math.inf
-    best = {"t_change": None, "rise": 1.0, "coverage": 0.0, "excess": 0.0}
+    best = {"t_change": None, "rise": 1.0, "coverage": 0.0, "excess": 0.0, "judged": False}
     for tc in grid:
         if tc - t[0] < STATIONARITY_MIN_AFTER * step or t[-1] - tc < STATIONARITY_MIN_AFTER * step:
             continue
@@ -1456,6 +1465,7 @@ def _level_change(s_tr, r_tr: np.ndarray, s_he, r_he: np.ndarray, scale: float) 
         rc, cov_c, ec = _state_matched_rise(c_tr[a], r_tr[a], c_he, r_he)
         if min(cov_b, cov_c) < 0.5:
             continue
+        best["judged"] = True
         rise = min(rb, rc)
         if rise > best["rise"]:
             best.update(t_change=float(tc), rise=rise, coverage=min(cov_b, cov_c),
@@ -1470,7 +1480,8 @@ def _ci_text(ci) -> str:
 def _flipped(s):
     """A filtered log's t, vel, acc, measured in reversed time (t -> -t), for ``_level_change``."""
     from types import SimpleNamespace
-    return SimpleNamespace(t=-s.t[::-1], pos=s.pos[::-1], vel=s.vel[::-1], acc=s.acc[::-1], measured=s.measured[::-1])
+    return SimpleNamespace(t=-s.t[::-1], pos=s.pos[::-1], vel=s.vel[::-1], acc=s.acc[::-1],
+                           measured=s.measured[::-1])
 
 
 def _stationarity(base: _Scored, ev: _Evaluator, reverse: bool = False) -> dict:
@@ -1497,7 +1508,7 @@ def _stationarity(base: _Scored, ev: _Evaluator, reverse: bool = False) -> dict:
     else:
         lc = _level_change(s_tr, fit.residual, s_he, r_he, scale)
     same = not (lc["rise"] >= STATIONARITY_RATIO and lc["excess"] >= STATIONARITY_EXCESS)
-    out = {"same_plant": same, "channel": s_tr.channel, "level_change": lc,
+    out = {"same_plant": same if lc["judged"] else None, "channel": s_tr.channel, "level_change": lc,
            "rule": {"windows": STATIONARITY_WINDOWS, "min_training_windows_after": STATIONARITY_MIN_AFTER,
                     "rise": STATIONARITY_RATIO, "excess": STATIONARITY_EXCESS}}
     try:
@@ -1508,6 +1519,9 @@ def _stationarity(base: _Scored, ev: _Evaluator, reverse: bool = False) -> dict:
     except (DataError, ParameterError, ValueError) as exc:
         out["rematched"] = None
         out["rematched_reason"] = str(exc)
+    if not lc["judged"]:
+        out["reason"] = ("not judged: no change time leaves half of the later stretches in operating states "
+                         "(speed, acceleration, position cells, >= 10 samples) the earlier training visited")
     return out
 
 
