@@ -157,6 +157,8 @@ CHART_STATE = """([uuid, colours, tol]) => {
   const u = r.chart, xs = u.data[0];
   const series = u.series.slice(1).map((s, k) => ({label: s.label, show: s.show, idxs: s.idxs ? [...s.idxs] : null,
                                                   n: u.data[k + 1] ? u.data[k + 1].length : 0}));
+  // a chart just (re)built is not laid out yet: no pixels to read, not drawn yet
+  if (!u.ctx.canvas.width || !u.ctx.canvas.height) return null;
   const img = u.ctx.getImageData(0, 0, u.ctx.canvas.width, u.ctx.canvas.height).data;
   const rgb = colours.map((c) => [1, 3, 5].map((i) => parseInt(c.slice(i, i + 2), 16)));
   const pixels = rgb.map(() => 0);
@@ -171,7 +173,8 @@ CHART_STATE = """([uuid, colours, tol]) => {
 
 
 def chart_state(page, uuid: str, colours: list[str], tol: int = 40) -> dict | None:
-    """What a uPlot chart of the page holds and draws (None until viser registered it).
+    """What a uPlot chart of the page holds and draws (None until viser registered it and
+    its canvas has a size).
 
     Returns:
         x_min / x_max (the x scale), data_min / data_max / n (its x data), series (label,
