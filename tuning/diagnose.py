@@ -847,7 +847,8 @@ def _play_scan(ev: _Evaluator, ctx: _Context, selected: list[_Form], grid: np.nd
         x = min(tried, key=lambda q: tried[q][1].rss_train)
         if tried[x][1].rss_train < best.rss_train:
             best_f, best = tried[x]
-    return replace(best_f, scanned=n), best
+    # the second grid point: a best width below it sits at the scan's lower edge (checked in _try)
+    return replace(best_f, scanned=n, scan_value={**best_f.scan_value, "width_edge": float(grid[1])}), best
 
 
 def _delay_form(ctx: _Context, d: float, scanned: int) -> _Form:
@@ -1822,6 +1823,12 @@ def _try(effect, ctx, ev, selected, current: _Scored, rule: SignificanceRule, no
         reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g}")
     if rule.require_ci and ci_ok is False:
         reasons.append(ci_reason)
+    edge = form.scan_value.get("width_edge")
+    if effect == "backlash" and edge is not None and form.scan_value["width"] < edge:
+        # like a damping ratio at its bound: the data want a play below what the scan resolves,
+        # i.e. a correction at every reversal, not a play (an effect-free 8 kHz log: 24 %)
+        reasons.append(f"play width {form.scan_value['width']:.3g} rad at the scan's lower edge "
+                       f"(< {edge:.3g} rad): no play resolved")
     res = CandidateResult(effect, params, sc.rms_held, red, not reasons, p, ci_ok, "; ".join(reasons))
     return res, sc, form
 

@@ -432,3 +432,17 @@ def test_friction_forms_are_ranked_by_their_training_fit():
     assert first["coulomb_friction"].significant and first["stribeck_friction"].significant
     assert first["coulomb_friction"].reduction > first["stribeck_friction"].reduction  # held-out favours Coulomb
     assert d.selected[:1] == ["stribeck_friction"]
+
+
+@pytest.mark.slow
+def test_play_at_the_scans_lower_edge_is_no_backlash():
+    from bench.gap_benchmark import make_log
+    # an effect-free 8 kHz benchmark log (development seed [7, 1, 4]): the play form's best
+    # width was the scan's smallest, 0.005 rad (1 % of the 0.5 rad bound), and removed 24 %
+    # held-out: a correction at every reversal, not a play; it was reported as backlash.
+    # Benchmark plays are 0.014-0.24 rad; found widths on 9 backlash logs 0.019-0.19 rad.
+    log = make_log("none", np.random.default_rng([7, 1, 4]))
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("backlash", "coulomb_friction"))
+    assert d.selected == []
+    bl = next(c for c in d.candidates if c.effect == "backlash")
+    assert not bl.significant and "lower edge" in bl.reason
