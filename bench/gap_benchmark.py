@@ -27,7 +27,7 @@ from dataclasses import replace
 import numpy as np
 
 from twin.axislog import AxisLog
-from twin.errors import UnstableError
+from twin.errors import DataError, UnstableError
 from twin.effects import (EFFECT_NAMES, CurrentNoise, EncoderQuantization, Saturation, effect_class,
                           random_effect,
                           simulate_with_effects)
@@ -126,7 +126,8 @@ def score(results: list[tuple[str, str, float | None]]) -> dict:
     """Top-1 accuracy per effect, false alarms on none, mean reduction.
 
     Args:
-        results: (hidden, top1 or "none", final reduction) per log.
+        results: (hidden, top1 or "none", final reduction) per log; top1 "refused" when the
+            diagnosis refused the log as unsuitable (counted as a miss, not as a false alarm).
     """
     table = {}
     for lab in LABELS:
@@ -141,7 +142,8 @@ def score(results: list[tuple[str, str, float | None]]) -> dict:
     eff = [r for r in results if r[0] != "none"]
     none = [r for r in results if r[0] == "none"]
     return {"per_effect": table, "top1": sum(r[0] == r[1] for r in eff) / len(eff) if eff else None,
-            "false_alarms_none": sum(r[1] != "none" for r in none), "n_none": len(none), "n": n}
+            "false_alarms_none": sum(r[1] not in ("none", "refused") for r in none), "n_none": len(none), "n": n,
+            "refused": sum(r[1] == "refused" for r in results)}
 
 
 def run(per_effect: int, seed: int, effects=LABELS, verbose: bool = False) -> dict:
@@ -157,7 +159,12 @@ def run(per_effect: int, seed: int, effects=LABELS, verbose: bool = False) -> di
                     break
                 except UnstableError:
                     continue
-            d = diagnose(log, None, rng=rng)
+            try:
+                d = diagnose(log, None, rng=rng)
+            except DataError as exc:  # the diagnosis refuses a log that lacks what it needs: a miss
+                results.append((lab, "refused", None))
+                print(f"  hidden {lab:<18} -> refused: {exc}", flush=True)
+                continue
             top = d.selected[0] if d.selected else "none"
             results.append((lab, top, d.final["reduction"]))
             print(f"  hidden {lab:<18} -> {top:<18} reduction {100 * (d.final['reduction'] or 0):5.1f} %", flush=True)
@@ -186,7 +193,8 @@ def main() -> None:
         mr = row["mean_reduction"]
         print(f"{lab:<20}{row['n']:>4}{100 * row['top1']:>7.0f}%{'' if mr is None else f'{100 * mr:>10.1f}%'}")
     print(f"overall top-1 (effects) {100 * res['top1']:.1f} %, false alarms on none "
-          f"{res['false_alarms_none']}/{res['n_none']}, {res['n']} logs, {time.perf_counter() - t0:.0f} s wall")
+          f"{res['false_alarms_none']}/{res['n_none']}, {res['n']} logs ({res['refused']} refused as unsuitable), "
+          f"{time.perf_counter() - t0:.0f} s wall")
 
 
 if __name__ == "__main__":
