@@ -446,6 +446,14 @@ def test_cli_port_in_use_exits_2_with_a_clear_message():
     assert f"port {port} on 127.0.0.1 is already in use" in err and "--port" in err
 
 
+
+def test_cli_mesh_tolerance_out_of_range_exits_2_before_serving():
+    proc = _monitor_process("--port", "0", "--mesh-tolerance", "100")  # 100 mm: above the 50 mm bound
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, err
+    assert "mesh_tolerance_m" in err and "out of range" in err
+    assert "http://" not in out  # refused before any server was started
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_cli_serves_then_stops_cleanly_on_signal(sig):
