@@ -14,7 +14,9 @@ reference through the drive's own current loop as its channel.
 Scorer (:func:`score`): top-1 accuracy per effect (the first effect forward selection
 keeps, or ``none``), false alarms on ``none``, mean held-out reduction.
 
-Run: ``PYTHONPATH=. python bench/gap_benchmark.py [--per-effect N] [--seed S] [--verbose]``.
+Run: ``PYTHONPATH=. python bench/gap_benchmark.py [--per-effect N] [--seed S] [--verbose] [--jobs 2]``.
+Each log has its own generator (:func:`log_rng`: seed, label, index), so the logs of a seed
+do not change with the diagnosis and can be run in parallel.
 """
 
 from __future__ import annotations
@@ -146,31 +148,51 @@ def score(results: list[tuple[str, str, float | None]]) -> dict:
             "refused": sum(r[1] == "refused" for r in results)}
 
 
-def run(per_effect: int, seed: int, effects=LABELS, verbose: bool = False) -> dict:
+def log_rng(seed: int, label: str, index: int) -> np.random.Generator:
+    """The generator of the ``index``-th log of ``label`` under ``seed``: each log has its own,
+    so a log does not depend on the diagnosis of the logs before it (nor on their order)."""
+    return np.random.default_rng([seed, LABELS.index(label), index])
+
+
+def diagnose_one(job: tuple[int, str, int], verbose: bool = False) -> tuple[tuple, str]:
+    """Generate and diagnose one benchmark log; returns ((hidden, top-1, reduction), printed line)."""
     from tuning.diagnose import diagnose
 
-    rng = np.random.default_rng(seed)
+    seed, lab, i = job
+    rng = log_rng(seed, lab, i)
+    for _attempt in range(5):  # a drive that cannot be made stable is not a log: draw another
+        try:
+            log = make_log(lab, rng)
+            break
+        except UnstableError:
+            continue
+    try:
+        d = diagnose(log, None, rng=np.random.default_rng([seed, LABELS.index(lab), i, 1]))
+    except DataError as exc:  # the diagnosis refuses a log that lacks what it needs: a miss
+        return (lab, "refused", None), f"  hidden {lab:<18} -> refused: {exc}"
+    top = d.selected[0] if d.selected else "none"
+    line = f"  hidden {lab:<18} -> {top:<18} reduction {100 * (d.final['reduction'] or 0):5.1f} %  [{lab} #{i}]"
+    if verbose:  # first round: every candidate's held-out reduction, * = significant
+        line += "\n      " + " ".join(f"{c.effect[:5]}:{100 * (c.reduction or 0):.0f}{'*' if c.significant else ''}"
+                                     for c in d.candidates)
+    return (lab, top, d.final["reduction"]), line
+
+
+def run(per_effect: int, seed: int, effects=LABELS, verbose: bool = False, jobs: int = 1) -> dict:
+    """Generate and diagnose ``per_effect`` logs per label; ``jobs`` worker processes."""
+    todo = [(seed, lab, i) for lab in effects for i in range(per_effect)]
     results = []
-    for lab in effects:
-        for _ in range(per_effect):
-            for _attempt in range(5):  # a drive that cannot be made stable is not a log: draw another
-                try:
-                    log = make_log(lab, rng)
-                    break
-                except UnstableError:
-                    continue
-            try:
-                d = diagnose(log, None, rng=rng)
-            except DataError as exc:  # the diagnosis refuses a log that lacks what it needs: a miss
-                results.append((lab, "refused", None))
-                print(f"  hidden {lab:<18} -> refused: {exc}", flush=True)
-                continue
-            top = d.selected[0] if d.selected else "none"
-            results.append((lab, top, d.final["reduction"]))
-            print(f"  hidden {lab:<18} -> {top:<18} reduction {100 * (d.final['reduction'] or 0):5.1f} %", flush=True)
-            if verbose:  # first round: every candidate's held-out reduction, * = significant
-                print("      " + " ".join(f"{c.effect[:5]}:{100 * (c.reduction or 0):.0f}{'*' if c.significant else ''}"
-                                          for c in d.candidates), flush=True)
+    if jobs <= 1:
+        outs = (diagnose_one(j, verbose) for j in todo)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+        from functools import partial
+
+        pool = ProcessPoolExecutor(jobs)
+        outs = pool.map(partial(diagnose_one, verbose=verbose), todo)
+    for res, line in outs:
+        results.append(res)
+        print(line, flush=True)
     return score(results)
 
 
@@ -179,6 +201,7 @@ def main() -> None:
     ap.add_argument("--per-effect", type=int, default=5)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--verbose", action="store_true", help="print every candidate's first-round reduction")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes (logs are independent)")
     ap.add_argument("--effects", default=",".join(LABELS),
                     help=f"comma-separated labels to generate (default all: {','.join(LABELS)})")
     a = ap.parse_args()
@@ -187,7 +210,7 @@ def main() -> None:
     if unknown:
         ap.error(f"unknown label(s) {', '.join(unknown)}; valid: {', '.join(LABELS)}")
     t0 = time.perf_counter()
-    res = run(a.per_effect, a.seed, effects, verbose=a.verbose)
+    res = run(a.per_effect, a.seed, effects, verbose=a.verbose, jobs=a.jobs)
     print(f"\n{'effect':<20}{'n':>4}{'top-1':>8}{'mean red.':>11}")
     for lab, row in res["per_effect"].items():
         mr = row["mean_reduction"]
