@@ -32,7 +32,7 @@ Pipeline (``diagnose``):
      resonance term -J_load s^2 / (s^2 + 2 zeta w0 s + w0^2) acc (``_resonance_form``);
      without u_q that term scanned in the gap's band, load frequency above 3x the speed
      loop's bandwidth (``_two_mass_split``); ``backlash``: a load in a play with a plastic
-     contact (``_play_basis``, integrated at the log rate; linear in J_load, width
+     contact (``play_basis``, integrated at the log rate; linear in J_load, width
      scanned and refined);
    - ``delay``: with ``u_q``, ``i_q`` and ``motor.ke``, chosen and judged on the voltage
      equation (``_VoltageDelay``) and replayed in the current loop; otherwise the effort
@@ -90,7 +90,8 @@ import numpy as np
 from numba import njit
 from scipy import optimize, signal, stats
 
-from tuning.flexibility import J_RATIO, ZETA_BOUNDS, flexibility_evidence, resonance_highpass
+from tuning.flexibility import J_RATIO, RHO_BOUNDS, ZETA_BOUNDS, flexibility_evidence, resonance_highpass
+from tuning.play import play_basis, play_evidence
 from tuning.inverse_model import InverseFit, TorqueTerm, _intervals, filtered_motion, fit_inverse
 from tuning.regimes import RegimeThresholds, classify_regimes, gap_by_frequency, gap_by_position, gap_by_regime
 from twin.axislog import AxisLog
@@ -128,10 +129,11 @@ class SignificanceRule:
             Backlash's play form keeps it: <= 11 % on effect-free logs, up to 19 % on
             other effects' logs (docs/diagnosis.md).
         min_reduction_flex: Least held-out reduction of the flexibility evidence (the
-            two-mass plant's output error on its band, ``tuning.flexibility``, H18) [-]: on
-            42 effect-free benchmark logs it removed at most 2.1 %, on 80 other effects'
-            logs that pass its physical checks at most 2.8 %; true compliances -1..91 %
-            (seeds 47, 83, 400-429, docs/diagnosis.md).
+            two-mass plant's output error within an octave of its load frequency on its
+            band, ``tuning.flexibility``) [-]: on 116 benchmark logs of the other labels
+            (seeds 2001-2006) whose fit passes the physical checks it removed at most 3.6 %
+            (effect-free: <= 1 %); true compliances 2-90 % (25 logs, 23 above 7.5 %;
+            docs/diagnosis.md).
         min_reduction_voltage_delay: Least reduction of the held-out voltage-equation
             residual by a delay [-]: on 63 development logs without a delay the best shift
             removed <= 7 %, on benchmark backlash / flexibility logs 8.5 % and 10 % (impacts
@@ -142,7 +144,7 @@ class SignificanceRule:
     alpha: float = 1e-3
     require_ci: bool = True
     min_reduction_dynamic: float = 0.2
-    min_reduction_flex: float = 0.1
+    min_reduction_flex: float = 0.075
     min_reduction_voltage_delay: float = 0.2
 
     def __post_init__(self) -> None:
@@ -700,44 +702,6 @@ def _two_mass(ctx: _Context, effect: str) -> _Form:
     return _Form(effect, (term,), k=len(pnames), physical=physical, amplitude=amp, nonneg=amp)
 
 
-@njit(cache=True)
-def _play_basis(vel, acc, dt, half):
-    """Torque per unit load inertia that a play of half-width ``half`` adds to a rigid model.
-
-    The load (inertia J_load, no friction of its own) sits in a play |theta_m - theta_l|
-    <= half behind the motor, with a stiff, plastic contact. In contact it moves with the
-    motor; the contact opens when the motor accelerates away from the load (contact on
-    the + side and acc < 0, or on the - side and acc > 0), and the load then coasts at
-    the speed it had while the motor moves through the play (relative position d =
-    theta_m - theta_l integrated from the speeds); where d reaches the other side, one
-    impulse J_load (v - v_load) brings the load to the motor's speed and the contact
-    closes there. A rigid model carries J_load acc throughout, so the extra torque is
-    J_load (acc_load - acc): -acc in flight, plus the impulse / dt at the impact sample.
-    The load starts against the side the first sample's acceleration presses it to (a
-    load at rest settles where the torque pushes it). Returns b with extra torque =
-    J_load b [per kg m^2 or kg].
-    """
-    n = vel.size
-    out = np.zeros(n)
-    contact = 1 if acc[0] >= 0.0 else -1
-    d = contact * half
-    w_l = vel[0]
-    for i in range(n):
-        if contact != 0:
-            if contact * acc[i] >= 0.0:
-                w_l = vel[i]
-                continue
-            contact = 0  # the motor turns away from the load: it coasts at the speed it had
-        out[i] = -acc[i]
-        d += (vel[i] - w_l) * dt
-        if d > half or d < -half:
-            out[i] += (vel[i] - w_l) / dt
-            contact = 1 if d > half else -1
-            d = contact * half
-            w_l = vel[i]
-    return out
-
-
 PLAY_WIDTHS = 16  # play widths scanned (geometric, 1-100 % of the bound): the fit is sharp in the width
 PLAY_BAND = 2.0  # motion band of the play model [multiples of f_c]: impact times resolved better than at f_c
 
@@ -781,7 +745,7 @@ def _play_motion(ev: _Evaluator, ctx: _Context) -> tuple:
 
 
 def _play_backlash(ev: _Evaluator, ctx: _Context, motion: tuple, width: float, scanned: int) -> _Form:
-    """Backlash as a load in a play (``_play_basis``), linear in J_load, ``width`` scanned.
+    """Backlash as a load in a play (``play_basis``), linear in J_load, ``width`` scanned.
 
     The basis is computed on the full-rate motion (``_play_motion``), then passed through
     the channel's own processing (filtered at f_c and decimated like the effort channel,
@@ -791,10 +755,10 @@ def _play_backlash(ev: _Evaluator, ctx: _Context, motion: tuple, width: float, s
     (v_tr, a_tr), (v_h, a_h), dt, joined = motion
     half = 0.5 * width
     if joined:
-        b = _play_basis(np.concatenate([v_tr, v_h]), np.concatenate([a_tr, a_h]), dt, half)
+        b = play_basis(np.concatenate([v_tr, v_h]), np.concatenate([a_tr, a_h]), dt, half)
         b_tr, b_h = b[:v_tr.size], b[v_tr.size:]
     else:
-        b_tr, b_h = _play_basis(v_tr, a_tr, dt, half), _play_basis(v_h, a_h, dt, half)
+        b_tr, b_h = play_basis(v_tr, a_tr, dt, half), play_basis(v_h, a_h, dt, half)
     scale = max(float(np.max(np.abs(b_tr))), 1e-300)  # unit peak: the channel's plausibility check
     kt = float(dict(dict(ev.raw_train.meta or {}).get("motor") or {}).get("kt", 1.0)) if ctx.channel == "i_q" else 1.0
     views = []
@@ -1240,6 +1204,84 @@ def _flex_inputs(ev: _Evaluator) -> dict | None:
     return {"R": ev._flex_rl[0], "L": ev._flex_rl[1], "ke": float(motor["ke"]), "kt": float(motor["kt"])}
 
 
+def _evidence_inputs(ctx, ev, current: _Scored, rule: SignificanceRule) -> dict:
+    """The forward evidence band's inputs (flexibility, backlash), computed once per log:
+    pos, i_q, u_q of both parts at the log rate and the drive (dt, R, L, ke, kt, b = B / J).
+
+    The current is rebuilt from the APPLIED voltage: a delay the voltage equation shows
+    (the delay candidate's evidence: >= min_reduction held-out, >= MIN_DELAY_SAMPLES) is
+    applied to u_q first, with that fit's R, L (a delayed voltage otherwise makes the
+    rebuilt current lead the motion: measured 37 % "flexibility" on a delay log)."""
+    if ev.evidence is None:
+        inp = _flex_inputs(ev)
+        R, L, d = inp["R"], inp["L"], 0.0
+        if ev.voltage_delay is None and _has_voltage_equation(ev.raw_train):
+            ev.voltage_delay = _voltage_delay(ev.raw_train, ev.raw_held, max(12 * ctx.dt_log, 3e-3)) or False
+        vd = ev.voltage_delay
+        if vd and vd.reduction >= rule.min_reduction and vd.delay >= MIN_DELAY_SAMPLES * ctx.dt_log \
+                and vd.R > 0 and vd.L > 0:
+            R, L, d = vd.R, vd.L, vd.delay
+        b = max(float(current.fit.params.get("B", 0.0)) / ctx.J, 0.0)
+        cols = [{c: _filled(lg.columns[c]) for c in ("pos", "i_q", "u_q")} for lg in (ev.raw_train, ev.raw_held)]
+        if d > 0:
+            for c in cols:
+                c["u_q"] = delay_signal(c["u_q"], [d], ctx.dt_log)[0]
+        ev.evidence = {"train": cols[0], "held": cols[1], "delay": d,
+                       "drive": {"dt": ctx.dt_log, "R": R, "L": L, "ke": inp["ke"], "kt": inp["kt"], "b": b}}
+    return ev.evidence
+
+
+def _try_play_evidence(ctx, ev, selected, current: _Scored, rule: SignificanceRule, res: CandidateResult,
+                       form: _Form | None):
+    """Backlash judged on the forward evidence band (``tuning.play``) when the command
+    channel's play form was not significant (``res``): the play predicting the band-passed
+    motor position from the current rebuilt from u_q, vs the rigid plant, held-out (the
+    candidate's ``reduction`` then), >= ``min_reduction_dynamic``; F-test on the training
+    output error (Bonferroni by the widths tried); J_load's interval above 0; the band's
+    inertia within a factor 2 of the matched J; the width above the scan's second point.
+    The effort model then gets the command channel's play form at that width (J_load
+    re-matched: ``params.effort_reduction``). Returns the better-founded result: this one
+    if significant, else ``res``."""
+    if ev.play is None:
+        span = max(ctx.pos_hi - ctx.pos_lo, 1e-12)
+        w_hi = min(0.05 * span, 0.5 if ctx.joint_type == "revolute" else 0.01 * span)
+        grid = np.geomspace(w_hi / 100, w_hi, PLAY_WIDTHS)
+        ev_in = _evidence_inputs(ctx, ev, current, rule)
+        joined = abs(float(ev.raw_held.t[0]) - float(ev.raw_train.t[-1]) - ctx.dt_log) < 0.5 * ctx.dt_log
+        e = play_evidence(ev_in["train"], ev_in["held"], f_split=_flex_split(ev, ctx), widths=grid, joined=joined,
+                          **ev_in["drive"])
+        ev.play = (e, float(grid[1])) if e is not None else False
+    if ev.play is False:
+        return None
+    e, edge = ev.play
+    red = e.reduction
+    p = min(1.0, f_test(e.rss_rigid, e.rss_play, 2, e.n_eff, 2) * e.scanned)
+    ci_ok = None if e.J_load_ci is None else bool(e.J_load_ci[0] > 0.0)
+    reasons = []
+    need = max(rule.min_reduction, rule.min_reduction_dynamic)
+    if red < need:
+        reasons.append(f"held-out reduction {red:.1%} < {need:.0%} (output error, {e.band[0]:.4g}-{e.band[1]:.4g} Hz)")
+    if p >= rule.alpha:
+        reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (output error)")
+    if rule.require_ci and ci_ok is not True:
+        reasons.append("J_load: 95 % interval includes 0 (output error)")
+    if not (math.isfinite(e.J) and J_RATIO[0] <= e.J / ctx.J <= J_RATIO[1]):
+        reasons.append(f"the band's inertia {e.J:.3g} disagrees with the matched J = {ctx.J:.3g} "
+                       f"(outside {J_RATIO[0]:g}-{J_RATIO[1]:g}x)")
+    if e.width < edge:
+        reasons.append(f"play width {e.width:.3g} rad at the scan's lower edge (< {edge:.3g} rad): no play resolved")
+    if reasons:
+        return None
+    f = _play_backlash(ev, ctx, _play_motion(ev, ctx), e.width, e.scanned)
+    sc = ev.evaluate(selected + [f])
+    params = {"width": e.width, "J_load": e.J_load, "J_band": e.J, "band_lo_hz": e.band[0], "band_hi_hz": e.band[1],
+              "voltage_delay": ev.evidence["delay"], "command_channel_reduction": res.reduction,
+              "effort_reduction": 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else None,
+              "J_load_effort": sc.fit.params["backlash.J_load"]}
+    f = replace(f, physical=lambda P: dict(params))
+    return CandidateResult("backlash", params, sc.rms_held, red, True, p, ci_ok, ""), sc, f
+
+
 def _try_flexibility(ctx, ev, selected, current: _Scored, rule: SignificanceRule, notes: list):
     """Flexibility judged on its evidence band (``tuning.flexibility``): the two-mass plant
     predicting the band-passed motor position from the current rebuilt from u_q, vs the
@@ -1253,26 +1295,9 @@ def _try_flexibility(ctx, ev, selected, current: _Scored, rule: SignificanceRule
                                reason=f"not identifiable: the matched inertia J = {ctx.J:.3g} is not positive"), \
             None, None
     if ev.flex is None:
-        inp = _flex_inputs(ev)
-        R, L, d = inp["R"], inp["L"], 0.0
-        # the current is rebuilt from the APPLIED voltage: a delay the voltage equation shows
-        # (the delay candidate's evidence: >= min_reduction held-out, >= MIN_DELAY_SAMPLES)
-        # is applied to u_q first, with that fit's R, L (a delayed voltage otherwise makes
-        # the rebuilt current lead the motion: measured 37 % "flexibility" on a delay log)
-        if ev.voltage_delay is None and _has_voltage_equation(ev.raw_train):
-            ev.voltage_delay = _voltage_delay(ev.raw_train, ev.raw_held, max(12 * ctx.dt_log, 3e-3)) or False
-        vd = ev.voltage_delay
-        if vd and vd.reduction >= rule.min_reduction and vd.delay >= MIN_DELAY_SAMPLES * ctx.dt_log \
-                and vd.R > 0 and vd.L > 0:
-            R, L, d = vd.R, vd.L, vd.delay
-        b = max(float(current.fit.params.get("B", 0.0)) / ctx.J, 0.0)
-        cols = [{c: _filled(lg.columns[c]) for c in ("pos", "i_q", "u_q")} for lg in (ev.raw_train, ev.raw_held)]
-        if d > 0:
-            for c in cols:
-                c["u_q"] = delay_signal(c["u_q"], [d], ctx.dt_log)[0]
-        ev.flex = flexibility_evidence(cols[0], cols[1], dt=ctx.dt_log, R=R, L=L, ke=inp["ke"],
-                                       kt=inp["kt"], b=b, f_split=(_flex_split(ev, ctx), ctx.f_split)) or False
-        ev.flex_delay = d
+        ev_in = _evidence_inputs(ctx, ev, current, rule)
+        ev.flex = flexibility_evidence(ev_in["train"], ev_in["held"], f_split=(_flex_split(ev, ctx), ctx.f_split),
+                                       **ev_in["drive"]) or False
     e = ev.flex
     if e is False:
         return CandidateResult("flexibility", {}, None, None, False, reason="not applicable: no band between the "
@@ -1283,21 +1308,28 @@ def _try_flexibility(ctx, ev, selected, current: _Scored, rule: SignificanceRule
     need = max(rule.min_reduction, rule.min_reduction_flex)
     reasons = []
     if red < need:
-        reasons.append(f"held-out reduction {red:.1%} < {need:.0%} (output error, {e.band[0]:.4g}-{e.band[1]:.4g} Hz)")
+        reasons.append(f"held-out reduction {red:.1%} < {need:.0%} (output error within an octave of "
+                       f"{e.f_load:.4g} Hz; band {e.band[0]:.4g}-{e.band[1]:.4g} Hz)")
     if p >= rule.alpha:
         reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (output error)")
     if rule.require_ci and ci_ok is False:
         reasons.append("J_load / J: 95 % interval includes 0")
     if e.zeta >= 0.99 * ZETA_BOUNDS[1]:
         reasons.append(f"damping ratio at its bound {ZETA_BOUNDS[1]:g}: a broad trend, not a resonance peak")
+    if e.zeta <= 1.01 * ZETA_BOUNDS[0]:
+        reasons.append(f"damping ratio at its bound {ZETA_BOUNDS[0]:g}: a line, not a load resonance")
+    if e.rho >= 0.99 * RHO_BOUNDS[1]:
+        reasons.append(f"J_load / J at its bound {RHO_BOUNDS[1]:g}: no motor left to resonate against")
     if not (e.J > 0 and J_RATIO[0] <= e.J / ctx.J <= J_RATIO[1]):
-        reasons.append(f"the band's inertia {e.J:.3g} disagrees with the matched J = {ctx.J:.3g} (factor > 2): "
+        reasons.append(f"the band's inertia {e.J:.3g} disagrees with the matched J = {ctx.J:.3g} "
+                       f"(outside {J_RATIO[0]:g}-{J_RATIO[1]:g}x): "
                        "the band is not a two-mass plant")
     w0 = 2 * math.pi * e.f_load
     jl = e.rho * e.J
     params = {"J_load": jl, "J_frac": e.rho, "f_load_hz": e.f_load, "zeta": e.zeta, "stiffness": jl * w0 * w0,
               "damping": 2 * e.zeta * w0 * jl, "J_band": e.J, "band_lo_hz": e.band[0], "band_hi_hz": e.band[1],
-              "voltage_delay": ev.flex_delay}
+              "band_reduction": e.band_reduction,
+              "voltage_delay": ev.evidence["delay"]}
     form = _resonance_form(ctx, e.f_load, e.zeta, e.scanned)
     sc = ev.evaluate(selected + [form])
     params["effort_reduction"] = 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else None
@@ -1337,8 +1369,9 @@ class _Evaluator:
     wide: object = None  # _WideEvidence once computed (False: not applicable)
     warmups: dict = {}  # {"train", "held"}: the raw samples just before each part (time split), for replays
     flex: object = None  # FlexEvidence once computed (False: not computable)
+    evidence: dict = None  # the forward evidence band's inputs (``_evidence_inputs``)
+    play: object = None  # PlayEvidence once computed (False: not computable)
     _flex_rl: object = None  # (R, L) of the winding for the flexibility evidence (False: none)
-    flex_delay: float = 0.0  # voltage delay the flexibility evidence applied to u_q [s]
 
     def _apply(self, log: AxisLog, forms: Sequence[_Form], which: str) -> AxisLog:
         for f in sorted(forms, key=lambda f: not f.replaces_channel):
@@ -1830,6 +1863,14 @@ def _try(effect, ctx, ev, selected, current: _Scored, rule: SignificanceRule, no
         reasons.append(f"play width {form.scan_value['width']:.3g} rad at the scan's lower edge "
                        f"(< {edge:.3g} rad): no play resolved")
     res = CandidateResult(effect, params, sc.rms_held, red, not reasons, p, ci_ok, "; ".join(reasons))
+    if effect == "backlash" and not res.significant and ctx.J > 0 and _flex_inputs(ev) is not None:
+        try:
+            on_band = _try_play_evidence(ctx, ev, selected, current, rule, res, form)
+        except (DataError, ParameterError, ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            notes.append(f"backlash: not fitted on the evidence band ({exc})")
+            on_band = None
+        if on_band is not None:
+            return on_band
     return res, sc, form
 
 

@@ -30,7 +30,8 @@ changes the rigid model's effort by ~(f / f0)^2 only. In a wider band, two noise
 
 :func:`flexibility_evidence` fits 1 / J (linear) and (f0, zeta, rho) (grid, then a bounded
 local refinement) on the training part's band and scores the rigid and the two-mass
-prediction on the held-out part with the training parameters. Bands: low edge half the
+prediction on the held-out part with the training parameters, around the fitted resonance
+(one octave either side: :func:`_near_resonance`). Bands: low edge half the
 lowest load frequency searched (two candidates), upper edge fs / 10 or fs / 5; the band
 whose two-mass plant removes the largest share of the TRAINING output error is kept.
 """
@@ -52,7 +53,9 @@ ZETA_BOUNDS = (0.005, 0.3)
 RHO_BOUNDS = (0.02, 0.9)
 OBS_FRACTION = 0.1  # crossover of the rebuilt current to the measured one [fraction of the band's low edge]
 MIN_PERIODS = 9  # each part spans >= 9 periods of the band's low edge (4.5 are its transients, dropped)
-J_RATIO = (0.5, 2.0)  # the two-mass fit's total inertia must agree with the inverse model's J within this
+J_RATIO = (0.4, 2.5)  # the two-mass fit's total inertia must agree with the inverse model's J within this
+# (a true compliance fitted 2.05x on a 60-800 Hz band at 8 kHz; backlash logs' fits: negative or < 0.4x)
+RESONANCE_OCTAVES = 1.0  # the held-out score's band: this many octaves either side of the fitted load frequency
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
@@ -127,7 +130,7 @@ def resonance_highpass(x: np.ndarray, dt: float, f0: float, zeta: float) -> np.n
     return y[pad:pad + n]
 
 
-class _Band:
+class EvidenceBand:
     """One part (training or held-out) in the evidence band, ready for fast predictions.
 
     Position and torque are band-passed [f_lo, f_hi] (zero phase, both the same), decimated
@@ -175,7 +178,9 @@ class FlexEvidence:
         band: (f_lo, f_hi) [Hz].
         rss_rigid, rss_flex: Training residual sums of squares [rad^2, weighted].
         n_eff: Effective independent training samples (N * 2 (f_hi - f_lo) / fs).
-        rms_rigid, rms_flex: Held-out rms of the output error [rad, weighted].
+        rms_rigid, rms_flex: Held-out rms of the output error [rad, weighted], within
+            ``RESONANCE_OCTAVES`` of ``f_load`` (the score, :attr:`reduction`).
+        rms_rigid_band, rms_flex_band: The same over the whole evidence band.
         scanned: Grid points tried (Bonferroni factor).
     """
 
@@ -191,12 +196,19 @@ class FlexEvidence:
     n_eff: float
     rms_rigid: float
     rms_flex: float
+    rms_rigid_band: float
+    rms_flex_band: float
     scanned: int
 
     @property
     def reduction(self) -> float:
-        """Held-out reduction of the output error by the two-mass plant [-]."""
+        """Held-out reduction of the output error by the two-mass plant around its resonance [-]."""
         return 1.0 - self.rms_flex / self.rms_rigid if self.rms_rigid > 0 else 0.0
+
+    @property
+    def band_reduction(self) -> float:
+        """Held-out reduction of the output error over the whole evidence band [-]."""
+        return 1.0 - self.rms_flex_band / self.rms_rigid_band if self.rms_rigid_band > 0 else 0.0
 
 
 def flexibility_evidence(train: dict, held: dict, *, dt: float, R: float, L: float, ke: float, kt: float,
@@ -239,7 +251,7 @@ def _evidence_on_band(train, held, dt, R, L, ke, kt, b, f_split, band) -> FlexEv
     parts = []
     for cols in (train, held):
         tau = kt * observed_current(cols["pos"], cols["i_q"], cols["u_q"], dt, R, L, ke, OBS_FRACTION * f_lo)
-        parts.append(_Band(np.asarray(cols["pos"], dtype=float), tau, dt, f_lo, f_hi, b))
+        parts.append(EvidenceBand(np.asarray(cols["pos"], dtype=float), tau, dt, f_lo, f_hi, b))
     tr, he = parts
     y = tr.y
 
@@ -282,13 +294,30 @@ def _evidence_on_band(train, held, dt, R, L, ke, kt, b, f_split, band) -> FlexEv
         rss1 = best[0]
     n_eff = y.size * min(1.0, 2.0 * (f_hi - f_lo) * tr.dt)
     rho_ci = _rho_interval(tr, y, c1, f0, z, rho, rss1, n_eff)
-    rms0 = math.sqrt(np.mean((he.y - c0 * he.q(0.0, 0.0, 0.0)) ** 2))
-    rms1 = math.sqrt(np.mean((he.y - c1 * he.q(f0, z, rho)) ** 2))
+    r0, r1 = he.y - c0 * he.q(0.0, 0.0, 0.0), he.y - c1 * he.q(f0, z, rho)
+    near0, near1 = _near_resonance(r0, he.dt, f0), _near_resonance(r1, he.dt, f0)
     return FlexEvidence(f0, z, rho, rho_ci, 1.0 / c1 if c1 != 0 else math.inf, 1.0 / c0 if c0 != 0 else math.inf,
-                        (f_lo, f_hi), rss0, rss1, n_eff, rms0, rms1, grid.size * len(ZETAS) * len(RHOS))
+                        (f_lo, f_hi), rss0, rss1, n_eff, near0, near1, math.sqrt(np.mean(r0 ** 2)),
+                        math.sqrt(np.mean(r1 ** 2)), grid.size * len(ZETAS) * len(RHOS))
 
 
-def _rho_interval(tr: _Band, y, c, f0, z, rho, rss, n_eff):
+def _near_resonance(r: np.ndarray, dt: float, f0: float) -> float:
+    """Rms [same unit as r] of the part of ``r`` within ``RESONANCE_OCTAVES`` of f0 [Hz] (periodogram).
+
+    The two-mass plant differs from the rigid one only around its anti-resonance and
+    resonance; below, it is the rigid plant, whose misfit of other effects (friction, the
+    trajectory's low band) dominates a whole-band score and dilutes it: on 25 benchmark
+    compliances the whole band gave 2-83 % (8 below 10 %), one octave either side 2-90 %
+    (3 below 10 %); on 91 other logs that pass the physical checks <= 8 % and <= 4 %.
+    """
+    f = np.fft.rfftfreq(r.size, dt)
+    p = np.abs(np.fft.rfft(r)) ** 2
+    k = 2.0 ** RESONANCE_OCTAVES
+    m = (f > f0 / k) & (f < f0 * k)
+    return math.sqrt(2.0 * float(p[m].sum())) / r.size
+
+
+def _rho_interval(tr: EvidenceBand, y, c, f0, z, rho, rss, n_eff):
     """95 % interval of rho from the Jacobian of the output error in (1/J, f0, zeta, rho),
     the covariance inflated by N / N_eff (band-limited residuals are correlated)."""
     x = np.array([c, f0, z, rho])

@@ -241,7 +241,7 @@ def test_reduced_gap_benchmark_one_log_per_effect():
 
 
 def test_play_basis_flight_and_impact_match_constant_acceleration_reversal():
-    from tuning.diagnose import _play_basis
+    from tuning.play import play_basis
     # Motor at +a then -a (a torque reversal at t0 = 0.5 s): the load, pressed against the
     # + side by the first sample's acceleration, coasts at v0 from t0 while the motor
     # crosses the play: relative travel a (t - t0)^2 / 2 reaches the width after
@@ -250,7 +250,7 @@ def test_play_basis_flight_and_impact_match_constant_acceleration_reversal():
     t = np.arange(10000) * dt
     acc = np.where(t < 0.5, a, -a)
     vel = np.cumsum(acc) * dt
-    b = _play_basis(vel, acc, dt, 0.5 * width)
+    b = play_basis(vel, acc, dt, 0.5 * width)
     inside = np.flatnonzero(b == a)  # -acc in flight
     tau = math.sqrt(2 * width / a)
     # flight from the first decelerating sample, length tau within 2 samples (Euler sums)
@@ -261,8 +261,8 @@ def test_play_basis_flight_and_impact_match_constant_acceleration_reversal():
     assert abs(np.sum(b) * dt) < 1e-9 * a
     assert np.count_nonzero(b) == inside.size + 1
     # no reversal, no term; a start against the - side (first acceleration negative) too
-    assert not np.any(_play_basis(vel[:4000], acc[:4000], dt, 0.5 * width))
-    assert not np.any(_play_basis(-vel[:4000], -acc[:4000], dt, 0.5 * width))
+    assert not np.any(play_basis(vel[:4000], acc[:4000], dt, 0.5 * width))
+    assert not np.any(play_basis(-vel[:4000], -acc[:4000], dt, 0.5 * width))
 
 
 @pytest.mark.slow

@@ -103,3 +103,18 @@ def test_evidence_finds_the_true_load_frequency_and_nothing_on_an_effect_free_lo
     assert e.reduction > 0.2
     _, e0 = _evidence("none", 5)
     assert e0.reduction < 0.05
+
+
+def test_near_resonance_rms_is_the_sines_rms_within_an_octave_only():
+    # a sine of amplitude A with a whole number of periods has rms A / sqrt(2) (closed form)
+    # and all its power in one periodogram bin: inside the octave band around f0 it is
+    # counted whole, outside not at all (up to rounding: bounds 1e-9 relative)
+    from tuning.flexibility import _near_resonance
+
+    dt, n, f0 = 1 / 4000, 4000, 100.0
+    t = np.arange(n) * dt
+    inside = 0.3 * np.sin(2 * math.pi * 150.0 * t + 0.4)  # 150 Hz: within [50, 200] Hz
+    outside = 2.0 * np.sin(2 * math.pi * 30.0 * t) + 1.0 * np.sin(2 * math.pi * 400.0 * t)
+    assert _near_resonance(inside, dt, f0) == pytest.approx(0.3 / math.sqrt(2), rel=1e-9)
+    assert _near_resonance(inside + outside, dt, f0) == pytest.approx(0.3 / math.sqrt(2), rel=1e-9)
+    assert _near_resonance(outside, dt, f0) < 1e-9
