@@ -309,6 +309,26 @@ def test_backlash_log_is_not_taken_for_flexibility():
     assert first["flexibility"].reduction < 0.20  # below the 20 % rule of the dynamic forms
 
 
+@pytest.mark.slow
+def test_backlash_found_on_the_evidence_band_where_the_command_channel_misses_it():
+    import ast
+
+    from bench.gap_benchmark import log_rng, make_log
+    # benchmark seed 1002, 5th backlash log (development seed; 4 kHz, play 0.143 rad, J_load
+    # 5.4e-5 kg m^2): the command channel's play form removes -4 % held-out (missed before);
+    # on the forward evidence band (tuning.play) the play removes 27 % (rule: 20 %), width
+    # 0.137 rad (0.96x), J_load 6.0e-5 (1.1x). Bounds: width 15 % (the scan's grid steps 36 %,
+    # refined), J_load 40 % (its interval on this log is about +-20 %)
+    log = make_log("backlash", log_rng(1002, "backlash", 4))
+    truth = ast.literal_eval(log.meta["source"].split("backlash ", 1)[1])
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("backlash", "flexibility"))
+    assert d.selected[:1] == ["backlash"]
+    bl = {c.effect: c for c in d.candidates}["backlash"]
+    assert bl.params["command_channel_reduction"] < 0.2 <= bl.reduction
+    assert bl.params["width"] == pytest.approx(truth["width"], rel=0.15)
+    assert bl.params["J_load"] == pytest.approx(truth["J_load"], rel=0.4)
+
+
 def _j_step_log(step_at: float, factor: float, T=8000, dt=5e-4, tau_c=0.05, noise=0.002, seed=0):
     """``_sine_log``'s rigid axis with Coulomb friction whose inertia jumps by ``factor`` at
     ``step_at`` of the log (a payload picked), closed form."""
