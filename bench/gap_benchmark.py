@@ -172,8 +172,8 @@ def diagnose_one(job: tuple[int, str, int], verbose: bool = False) -> tuple[tupl
         return (lab, "refused", None), f"  hidden {lab:<18} -> refused: {exc}"
     top = d.selected[0] if d.selected else "none"
     line = f"  hidden {lab:<18} -> {top:<18} reduction {100 * (d.final['reduction'] or 0):5.1f} %  [{lab} #{i}]"
-    if verbose:  # first round: every candidate's held-out reduction, * = significant
-        line += "\n      " + " ".join(f"{c.effect[:5]}:{100 * (c.reduction or 0):.0f}{'*' if c.significant else ''}"
+    if verbose:  # first round: every candidate's judged held-out reduction (``strength``), * = significant
+        line += "\n      " + " ".join(f"{c.effect[:5]}:{100 * (c.strength or 0):.0f}{'*' if c.significant else ''}"
                                      for c in d.candidates)
     return (lab, top, d.final["reduction"]), line
 

@@ -173,6 +173,9 @@ class CandidateResult:
         p_value: F-test p-value on training (Bonferroni-corrected), None if not computed.
         ci_ok: Amplitude interval excludes 0 (None when not computable).
         reason: Why it is not significant ('' when it is).
+        evidence: The held-out reduction the rule judged when the effect is judged on its
+            own evidence instead of the channel (a delay: the voltage equation; flexibility
+            and backlash: the forward evidence band) [-]; None when that is ``reduction``.
     """
 
     effect: str
@@ -183,11 +186,18 @@ class CandidateResult:
     p_value: float | None = None
     ci_ok: bool | None = None
     reason: str = ""
+    evidence: float | None = None
+
+    @property
+    def strength(self) -> float | None:
+        """What forward selection ranks by: the judged reduction (``evidence`` or ``reduction``)."""
+        return self.reduction if self.evidence is None else self.evidence
 
     def as_dict(self) -> dict:
         return {"effect": self.effect, "params": self.params, "rms_after": self.rms_after,
                 "reduction": self.reduction, "significant": bool(self.significant),
-                "p_value": self.p_value, "ci_excludes_zero": self.ci_ok, "reason": self.reason}
+                "p_value": self.p_value, "ci_excludes_zero": self.ci_ok, "reason": self.reason,
+                "evidence_reduction": self.evidence}
 
 
 @dataclass(frozen=True)
@@ -1010,7 +1020,8 @@ def _try_voltage_delay(ctx, ev, selected, current: _Scored, rule: SignificanceRu
     if vd.R_ci[1] < 0 or vd.L_ci[1] < 0:
         reasons.append(f"R = {vd.R:.3g} ohm, L = {vd.L:.3g} H at this delay: non-physical (95 % interval "
                        f"below 0)")
-    res = CandidateResult("delay", params, sc.rms_held, red, not reasons, p, None, "; ".join(reasons))
+    res = CandidateResult("delay", params, sc.rms_held, params["effort_reduction"], not reasons, p, None,
+                          "; ".join(reasons), evidence=red)
     return res, sc, form
 
 
@@ -1279,7 +1290,8 @@ def _try_play_evidence(ctx, ev, selected, current: _Scored, rule: SignificanceRu
               "effort_reduction": 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else None,
               "J_load_effort": sc.fit.params["backlash.J_load"]}
     f = replace(f, physical=lambda P: dict(params))
-    return CandidateResult("backlash", params, sc.rms_held, red, True, p, ci_ok, ""), sc, f
+    return CandidateResult("backlash", params, sc.rms_held, params["effort_reduction"], True, p, ci_ok, "",
+                           evidence=red), sc, f
 
 
 def _try_flexibility(ctx, ev, selected, current: _Scored, rule: SignificanceRule, notes: list):
@@ -1335,7 +1347,8 @@ def _try_flexibility(ctx, ev, selected, current: _Scored, rule: SignificanceRule
     params["effort_reduction"] = 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else None
     params["J_load_effort"] = sc.fit.params["flexibility.J_load"]
     form = replace(form, physical=lambda P: dict(params))
-    return CandidateResult("flexibility", params, sc.rms_held, red, not reasons, p, ci_ok, "; ".join(reasons)), sc, form
+    return CandidateResult("flexibility", params, sc.rms_held, params["effort_reduction"], not reasons, p, ci_ok,
+                           "; ".join(reasons), evidence=red), sc, form
 
 
 # --------------------------------------------------------------------------- fitting a model
@@ -2001,12 +2014,14 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
         for effect in remaining:
             res, sc, form = _try(effect, ctx, ev, selected, current, rule, notes)
             tried.append((res, sc, form))
-        # by held-out reduction (a delay's is that of the voltage equation, its rms_after the effort's)
-        tried.sort(key=lambda x: (x[0].reduction is None, -(x[0].reduction or 0.0)))
+        # by the judged held-out reduction (a delay's is that of the voltage equation, flexibility's
+        # that of its evidence band: ``strength``; their ``reduction`` is the channel's, per the spec)
+        tried.sort(key=lambda x: (x[0].strength is None, -(x[0].strength or 0.0)))
         if not rounds:
             first_round = [x[0] for x in tried]
         rounds.append({"on_top_of": list(sel_names), "rms_before": current.rms_held,
-                       "tried": [{"effect": r.effect, "reduction": r.reduction, "significant": r.significant}
+                       "tried": [{"effect": r.effect, "reduction": r.reduction, "evidence_reduction": r.evidence,
+                                  "significant": r.significant}
                                  for r, _, _ in tried]})
         winners = [x for x in tried if x[0].significant]
         if changed:  # a plant change: what each effect would have removed is reported, none is selected
@@ -2024,7 +2039,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
         # not retried on top of it: effects that do not apply to this log, and effects that
         # neither fit the training data (p >= 0.5) nor reduce the held-out gap
         for r, _, _ in tried:
-            hopeless = r.rms_after is None or ((r.p_value is None or r.p_value >= 0.5) and (r.reduction or 0.0) <= 0.0)
+            hopeless = r.rms_after is None or ((r.p_value is None or r.p_value >= 0.5) and (r.strength or 0.0) <= 0.0)
             if hopeless and r.effect in remaining:
                 remaining.remove(r.effect)
 
@@ -2108,10 +2123,17 @@ def format_summary(diag: GapDiagnosis, width: int = 80) -> str:
         top = max(freq["bands"], key=lambda b: b["power_share"] or 0.0)
         lines.append(f"  spectrum: peak {freq['peak_hz']:.3g} Hz; {_pct(top['power_share'])} of the gap power in "
                      f"{top['lo_hz']:g}-{top['hi_hz']:g} Hz"[:width])
-    lines += ["", "WHICH (each alone on the matched twin)   reduction  signif.  parameters"]
+    lines += ["", "WHICH (each alone on the matched twin)",
+              f"  {'effect':<19}{'reduction':>9}{'evidence':>10}  signif.  parameters"]
     for c in diag.candidates:
         ps = ", ".join(f"{k}={v:.3g}" for k, v in list(c.params.items())[:3])
-        lines.append(f"  {c.effect:<38}{_pct(c.reduction):>9}  {'yes' if c.significant else 'no':<7}  {ps}"[:width])
+        ev = "" if c.evidence is None else _pct(c.evidence)
+        lines.append(f"  {c.effect:<19}{_pct(c.reduction):>9}{ev:>10}  {'yes' if c.significant else 'no':<7}  "
+                     f"{ps}"[:width])
+    if any(c.evidence is not None for c in diag.candidates):
+        lines += textwrap.wrap("(reduction: of the held-out gap on the channel; evidence: the held-out reduction "
+                               "the rule judged on the effect's own evidence, the voltage equation or the forward "
+                               "band)", width, initial_indent="  ", subsequent_indent="  ")
     sel = " + ".join(diag.selected) if diag.selected else "none (nothing significant beyond noise)"
     st = diag.stationarity or {}
     if st.get("same_plant") is False:

@@ -306,7 +306,7 @@ def test_backlash_log_is_not_taken_for_flexibility():
     d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("backlash", "flexibility"))
     assert "flexibility" not in d.selected
     first = {c.effect: c for c in d.candidates}
-    assert first["flexibility"].reduction < 0.20  # below the 20 % rule of the dynamic forms
+    assert first["flexibility"].strength < 0.20  # below the 20 % rule of the dynamic forms
 
 
 @pytest.mark.slow
@@ -324,7 +324,7 @@ def test_backlash_found_on_the_evidence_band_where_the_command_channel_misses_it
     d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("backlash", "flexibility"))
     assert d.selected[:1] == ["backlash"]
     bl = {c.effect: c for c in d.candidates}["backlash"]
-    assert bl.params["command_channel_reduction"] < 0.2 <= bl.reduction
+    assert bl.params["command_channel_reduction"] < 0.2 <= bl.evidence
     assert bl.params["width"] == pytest.approx(truth["width"], rel=0.15)
     assert bl.params["J_load"] == pytest.approx(truth["J_load"], rel=0.4)
 
@@ -434,7 +434,7 @@ def test_flexibility_above_the_gap_band_is_found_on_its_evidence_band():
     # 9 %: rho and J share the band's gain)
     assert fl.params["f_load_hz"] == pytest.approx(f_true, rel=0.03)
     assert fl.params["J_load"] == pytest.approx(truth["J_load"], rel=0.2)
-    assert fl.reduction >= 0.2 and fl.p_value < 1e-3 and fl.ci_ok
+    assert fl.evidence >= 0.2 and fl.p_value < 1e-3 and fl.ci_ok
 def test_friction_forms_are_ranked_by_their_training_fit():
     from bench.gap_benchmark import make_log
     # the 6th log of `gap_benchmark.py --seed 47 --per-effect 3` (a development seed), from the
