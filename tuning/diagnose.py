@@ -1271,7 +1271,8 @@ def _try_play_evidence(ctx, ev, selected, current: _Scored, rule: SignificanceRu
     reasons = []
     need = max(rule.min_reduction, rule.min_reduction_dynamic)
     if red < need:
-        reasons.append(f"held-out reduction {red:.1%} < {need:.0%} (output error, {e.band[0]:.4g}-{e.band[1]:.4g} Hz)")
+        reasons.append(f"held-out reduction {red:.1%} < {need:.0%} (output error, median of "
+                       f"{len(e.window_reductions)} windows, {e.band[0]:.4g}-{e.band[1]:.4g} Hz)")
     if p >= rule.alpha:
         reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (output error)")
     if rule.require_ci and ci_ok is not True:
@@ -1286,6 +1287,7 @@ def _try_play_evidence(ctx, ev, selected, current: _Scored, rule: SignificanceRu
     f = _play_backlash(ev, ctx, _play_motion(ev, ctx), e.width, e.scanned)
     sc = ev.evaluate(selected + [f])
     params = {"width": e.width, "J_load": e.J_load, "J_band": e.J, "band_lo_hz": e.band[0], "band_hi_hz": e.band[1],
+              "evidence_rms_reduction": e.rms_reduction,
               "voltage_delay": ev.evidence["delay"], "command_channel_reduction": res.reduction,
               "effort_reduction": 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else None,
               "J_load_effort": sc.fit.params["backlash.J_load"]}

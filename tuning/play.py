@@ -30,6 +30,7 @@ from scipy import optimize, signal, stats
 from tuning.flexibility import MIN_PERIODS, OBS_FRACTION, EvidenceBand, observed_current
 
 PLAY_EVIDENCE_BAND = 1 / 10  # upper edge of the play's evidence band, and its motion's [fraction of the sample rate]
+HELD_WINDOWS = 8  # the held-out score: the median of the reductions in this many equal windows
 
 
 @njit(cache=True)
@@ -86,6 +87,7 @@ class PlayEvidence:
         rss_rigid, rss_play: Training residual sums of squares [rad^2, weighted].
         n_eff: Effective independent training samples.
         rms_rigid, rms_play: Held-out rms of the output error [rad, weighted].
+        window_reductions: Held-out reduction in each of ``HELD_WINDOWS`` equal windows [-].
         scanned: Widths tried (Bonferroni factor).
     """
 
@@ -99,11 +101,26 @@ class PlayEvidence:
     n_eff: float
     rms_rigid: float
     rms_play: float
+    window_reductions: tuple
     scanned: int
 
     @property
     def reduction(self) -> float:
-        """Held-out reduction of the output error by the play [-]."""
+        """Held-out reduction of the output error by the play, the median over the windows [-].
+
+        The load's place in the play is a state: where the model loses it (a load that
+        bounced off a wall and drifted across the play, which the plastic contact does not
+        follow) its prediction is wrong until the next impact puts it back, and one such
+        stretch can outweigh the whole held-out rms. The median window says whether the
+        play predicts the held-out motion better most of the time (30 development backlash
+        logs: the right width and J_load, yet a worse held-out rms on 6; their median
+        window 14-62 %; other labels' physical fits: <= 10 %, docs/diagnosis.md).
+        """
+        return float(np.median(self.window_reductions)) if self.window_reductions else 0.0
+
+    @property
+    def rms_reduction(self) -> float:
+        """Held-out reduction of the output error's rms over the whole held-out part [-]."""
         return 1.0 - self.rms_play / self.rms_rigid if self.rms_rigid > 0 else 0.0
 
 
@@ -177,7 +194,11 @@ def play_evidence(train: dict, held: dict, *, dt: float, R: float, L: float, ke:
                              options={"xatol": 0.01, "maxiter": 8})
     width = min(tried, key=lambda w: tried[w][0])
     rss1, coef, X, g_he = tried[width]
-    rms1 = math.sqrt(float(np.mean((he.y - coef[0] * q_he + coef[1] * g_he) ** 2)))
+    r0, r1 = he.y - c0 * q_he, he.y - coef[0] * q_he + coef[1] * g_he
+    rms1 = math.sqrt(float(np.mean(r1 ** 2)))
+    m = r0.size // HELD_WINDOWS
+    windows = tuple(1.0 - math.sqrt(float(np.mean(r1[j * m:(j + 1) * m] ** 2) / np.mean(r0[j * m:(j + 1) * m] ** 2)))
+                    for j in range(HELD_WINDOWS) if m > 0 and np.any(r0[j * m:(j + 1) * m]))
     n_eff = tr.y.size * min(1.0, 2.0 * (f_hi - f_lo) * tr.dt)
     ci = None
     if coef[0] > 0 and n_eff > 3:
@@ -189,4 +210,4 @@ def play_evidence(train: dict, held: dict, *, dt: float, R: float, L: float, ke:
             pass
     J = 1.0 / coef[0] if coef[0] > 0 else math.inf
     return PlayEvidence(float(width), float(coef[1] * J) if coef[0] > 0 else math.inf, ci, J, (f_lo, f_hi),
-                        rss0, rss1, n_eff, rms0, rms1, len(tried))
+                        rss0, rss1, n_eff, rms0, rms1, windows, len(tried))
