@@ -16,17 +16,10 @@ a spring-damper (load frequency ``w0 = sqrt(k / J_load)``, damping ratio
 Why the evidence is forward (output error) and on its own channel (measured, H18,
 docs/diagnosis.md): a resonance of 40-250 Hz lies above the gap's band on the command
 channel (half the current loop's bandwidth) or at its edge, where the flexible load
-changes the rigid model's effort by ~(f / f0)^2 only. In a wider band, two noises hide it:
-
-1. the current MEASUREMENT noise: the drive's loop follows the measured current, so the
-   true current (the torque) differs from both the measured one and the reference replay
-   by the noise the loop reacts to. :func:`observed_current` rebuilds the true current from
-   the logged voltage (the R-L equation, zero-order hold, exact discretization) and takes
-   only its low-frequency part (below ``f_obs``) from the measured current;
-2. encoder quantization in the ACCELERATION regressor (errors in variables): an inverse
-   form fitted in a wide band prefers an inertia that falls with frequency (a "resonance")
-   on every effect-free log. Predicting the (band-passed) position from the torque puts
-   that noise in the output, where least squares is unbiased.
+changes the rigid model's effort by ~(f / f0)^2 only. In a wider band the current's
+measurement noise and the encoder's acceleration noise hide it; the forward evidence band
+(``tuning.evidence_band``: the true current rebuilt from u_q predicting the band-passed
+motor position) does not.
 
 :func:`flexibility_evidence` fits 1 / J (linear) and (f0, zeta, rho) (grid, then a bounded
 local refinement) on the training part's band and scores the rigid and the two-mass
@@ -42,8 +35,9 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import njit
-from scipy import optimize, signal, stats
+from scipy import optimize, stats
+
+from tuning.evidence_band import MIN_PERIODS, OBS_FRACTION, EvidenceBand, observed_current
 
 EVIDENCE_BANDS = (1 / 10, 1 / 5)  # upper edges of the evidence band [fraction of the sample rate]
 ZETAS = (0.01, 0.02, 0.04, 0.08, 0.15)  # grid of damping ratios [-] (gear compliances: lightly damped)
@@ -51,8 +45,6 @@ RHOS = (0.1, 0.2, 0.3, 0.45, 0.6, 0.75)  # grid of J_load / J [-]
 N_FREQ = 20  # load frequencies on the grid (geometric)
 ZETA_BOUNDS = (0.005, 0.3)
 RHO_BOUNDS = (0.02, 0.9)
-OBS_FRACTION = 0.1  # crossover of the rebuilt current to the measured one [fraction of the band's low edge]
-MIN_PERIODS = 9  # each part spans >= 9 periods of the band's low edge (4.5 are its transients, dropped)
 J_RATIO = (0.4, 2.5)  # the two-mass fit's total inertia must agree with the inverse model's J within this
 # (a true compliance fitted 2.05x on a 60-800 Hz band at 8 kHz; backlash logs' fits: negative or < 0.4x)
 RESONANCE_OCTAVES = 1.0  # the held-out score's band: this many octaves either side of the fitted load frequency
@@ -60,48 +52,6 @@ RESONANCE_OCTAVES = 1.0  # the held-out score's band: this many octaves either s
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.einsum("i,i->", a, b))  # einsum: no BLAS threads (two BLAS dots took ~20 ms under load here)
-
-
-@njit(cache=True)
-def _winding_current(u, w, i0, dt, R, L, Ke):
-    """i[k+1] = a i[k] + b (u[k] - Ke w[k]): the R-L winding under a held voltage (exact)."""
-    n = u.size
-    out = np.empty(n)
-    a = math.exp(-R * dt / L)
-    b = (1.0 - a) / R
-    i = i0
-    for k in range(n):
-        out[k] = i
-        i = a * i + b * (u[k] - Ke * w[k])
-    return out
-
-
-def observed_current(pos: np.ndarray, i_q: np.ndarray, u_q: np.ndarray, dt: float, R: float, L: float,
-                     ke: float, f_obs: float) -> np.ndarray:
-    """The motor's true current [A]: from its voltage, from the measurement below ``f_obs``.
-
-    A complementary pair: the R-L winding driven by the logged voltage (zero-order hold,
-    exact discretization; no measurement noise, but R and Ke errors at low frequency)
-    plus the measured current's difference to it, low-passed at ``f_obs`` (zero phase).
-
-    Args:
-        pos: Motor position [rad] (back-EMF speed: its difference over each sample,
-            filtered at fs / 10 against encoder quantization; the first and last ~20
-            samples carry the filter's edge).
-        i_q: Measured current [A]. u_q: Commanded (= applied) voltage [V], held over each sample.
-        dt: Sample time [s]. R [ohm], L [H], ke [V s/rad]: the winding.
-        f_obs: Crossover [Hz] (0: the winding's current alone).
-    """
-    pf = signal.sosfiltfilt(signal.butter(4, 0.2, output="sos"), np.asarray(pos, dtype=float))
-    w = np.empty_like(pf)
-    w[:-1] = np.diff(pf) / dt  # mean speed over [t_k, t_k+1): what the held voltage works against
-    w[-1] = w[-2]
-    i_q = np.asarray(i_q, dtype=float)
-    i_u = _winding_current(np.ascontiguousarray(u_q, dtype=float), w, float(i_q[0]), float(dt), float(R),
-                           float(L), float(ke))
-    if f_obs <= 0:
-        return i_u
-    return i_u + signal.sosfiltfilt(signal.butter(2, 2.0 * f_obs * dt, output="sos"), i_q - i_u)
 
 
 def resonance_highpass(x: np.ndarray, dt: float, f0: float, zeta: float) -> np.ndarray:
@@ -128,43 +78,6 @@ def resonance_highpass(x: np.ndarray, dt: float, f0: float, zeta: float) -> np.n
     s = 2j * math.pi * np.fft.rfftfreq(N, dt)
     y = np.fft.irfft(np.fft.rfft(z, N) * (s * s / (s * s + 2 * zeta * w * s + w * w)), N)
     return y[pad:pad + n]
-
-
-class EvidenceBand:
-    """One part (training or held-out) in the evidence band, ready for fast predictions.
-
-    Position and torque are band-passed [f_lo, f_hi] (zero phase, both the same), decimated
-    to 4 f_hi; the output-error weighting 1 / (s + a)^2 (a = 2 pi f_lo) turns the motion
-    side into s (s + b) / (s + a)^2 theta (b = B / J: the viscous term) and the torque side
-    into M(s) tau / (s + a)^2: both stable and causal, applied by FFT on zero-padded
-    signals; the first 3 / a seconds (their start-up) are dropped.
-    """
-
-    def __init__(self, pos, tau, dt, f_lo, f_hi, b):
-        hp = signal.butter(4, 2 * f_lo * dt, "highpass", output="sos")
-        lp = signal.butter(4, min(2 * f_hi * dt, 0.95), output="sos")
-        x = signal.sosfiltfilt(lp, signal.sosfiltfilt(hp, np.vstack([pos, tau]), axis=-1), axis=-1)
-        m = max(1, int(math.floor(1.0 / (4.0 * f_hi * dt) + 1e-3)))
-        edge = int(math.ceil(2.0 / (f_lo * dt)))  # the band-pass's transients
-        x = x[:, edge:x.shape[1] - edge:m]
-        self.dt = dt * m
-        n = x.shape[1]
-        a = 2 * math.pi * f_lo
-        self.n, self.N = n, 1 << int(math.ceil(math.log2(n + 8.0 / (a * self.dt) + 16)))
-        self.s = 2j * math.pi * np.fft.rfftfreq(self.N, self.dt)
-        self.keep = slice(min(int(math.ceil(3.0 / (a * self.dt))), n // 2), n)
-        self.tau_f = np.fft.rfft(x[1], self.N) / (self.s + a) ** 2
-        y = np.fft.irfft(self.s * (self.s + b) / (self.s + a) ** 2 * np.fft.rfft(x[0], self.N), self.N)
-        self.y = y[:n][self.keep]
-
-    def q(self, f0: float, zeta: float, rho: float) -> np.ndarray:
-        """Predicted output per unit 1 / J (rho = 0: the rigid model)."""
-        if rho == 0.0:
-            return np.fft.irfft(self.tau_f, self.N)[:self.n][self.keep]
-        w = 2 * math.pi * f0
-        s = self.s
-        m = (s * s + 2 * zeta * w * s + w * w) / ((1 - rho) * s * s + 2 * zeta * w * s + w * w)
-        return np.fft.irfft(m * self.tau_f, self.N)[:self.n][self.keep]
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from tuning.flexibility import flexibility_evidence, observed_current, resonance_highpass
+from tuning.evidence_band import observed_current
+from tuning.flexibility import flexibility_evidence, resonance_highpass
 
 
 def test_resonance_highpass_is_the_continuous_filter_on_a_sum_of_sines():
