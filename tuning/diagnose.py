@@ -500,7 +500,12 @@ def _two_mass_split(meta: dict, J: float, fc: float) -> float:
     kp / (2 pi J) (else the loop excites it); a load that floats in a play couples to the
     motor only in the mean, which a two-mass fit sees as a soft spring IN the speed loop's
     range (15-27 Hz on benchmark backlash logs, real compliances fitted at 57-100 Hz).
-    Split at 3x that bandwidth; 0.1 f_c when the log has no speed-loop gain.
+    Split at 3 kp / (2 pi J) with ``controller.speed.kp`` as logged; 0.1 f_c when the log
+    has no speed-loop gain. On an ``i_q`` log kp is in A/(rad/s) and the bandwidth is
+    kp kt / (2 pi J), so this split is 3 / kt times it (kt 0.4-0.8 N m/A on the benchmark:
+    4-7x the bandwidth); ``_flex_split`` is the 3x one. Both are kept as the flexibility
+    evidence's two low edges (the better on training wins); every benchmark figure of
+    docs/diagnosis.md was measured with this split as it is.
     """
     try:
         kp = float(meta["controller"]["speed"]["kp"])
