@@ -154,15 +154,17 @@ def log_rng(seed: int, label: str, index: int) -> np.random.Generator:
     return np.random.default_rng([seed, LABELS.index(label), index])
 
 
-def diagnose_one(job: tuple[int, str, int], verbose: bool = False) -> tuple[tuple, str]:
-    """Generate and diagnose one benchmark log; returns ((hidden, top-1, reduction), printed line)."""
+def diagnose_one(job: tuple[int, str, int], verbose: bool = False, duration: float = 4.0,
+                 dt: float | None = None) -> tuple[tuple, str]:
+    """Generate and diagnose one benchmark log (``make_log``'s duration [s] and dt [s]);
+    returns ((hidden, top-1, reduction), printed line)."""
     from tuning.diagnose import diagnose
 
     seed, lab, i = job
     rng = log_rng(seed, lab, i)
     for _attempt in range(5):  # a drive that cannot be made stable is not a log: draw another
         try:
-            log = make_log(lab, rng)
+            log = make_log(lab, rng, duration=duration, dt=dt)
             break
         except UnstableError:
             continue
@@ -178,18 +180,20 @@ def diagnose_one(job: tuple[int, str, int], verbose: bool = False) -> tuple[tupl
     return (lab, top, d.final["reduction"]), line
 
 
-def run(per_effect: int, seed: int, effects=LABELS, verbose: bool = False, jobs: int = 1) -> dict:
-    """Generate and diagnose ``per_effect`` logs per label; ``jobs`` worker processes."""
+def run(per_effect: int, seed: int, effects=LABELS, verbose: bool = False, jobs: int = 1, duration: float = 4.0,
+        dt: float | None = None) -> dict:
+    """Generate and diagnose ``per_effect`` logs per label; ``jobs`` worker processes; log
+    ``duration`` [s] and sample time ``dt`` [s] (None: drawn per log, as ``make_log``)."""
     todo = [(seed, lab, i) for lab in effects for i in range(per_effect)]
     results = []
     if jobs <= 1:
-        outs = (diagnose_one(j, verbose) for j in todo)
+        outs = (diagnose_one(j, verbose, duration, dt) for j in todo)
     else:
         from concurrent.futures import ProcessPoolExecutor
         from functools import partial
 
         pool = ProcessPoolExecutor(jobs)
-        outs = pool.map(partial(diagnose_one, verbose=verbose), todo)
+        outs = pool.map(partial(diagnose_one, verbose=verbose, duration=duration, dt=dt), todo)
     for res, line in outs:
         results.append(res)
         print(line, flush=True)
@@ -202,6 +206,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--verbose", action="store_true", help="print every candidate's first-round reduction")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes (logs are independent)")
+    ap.add_argument("--duration", type=float, default=4.0, help="log length [s] (default 4)")
+    ap.add_argument("--rate", type=float, default=None,
+                    help="log (and control) rate [Hz]; default: drawn per log from 2, 4, 8 kHz")
     ap.add_argument("--effects", default=",".join(LABELS),
                     help=f"comma-separated labels to generate (default all: {','.join(LABELS)})")
     a = ap.parse_args()
@@ -209,8 +216,11 @@ def main() -> None:
     unknown = [e for e in effects if e not in LABELS]
     if unknown:
         ap.error(f"unknown label(s) {', '.join(unknown)}; valid: {', '.join(LABELS)}")
+    if not (a.jobs >= 1 and 1.0 <= a.duration <= 600.0 and (a.rate is None or 250.0 <= a.rate <= 100e3)):
+        ap.error("--jobs must be >= 1, --duration within 1-600 s, --rate within 250-100000 Hz")
     t0 = time.perf_counter()
-    res = run(a.per_effect, a.seed, effects, verbose=a.verbose, jobs=a.jobs)
+    res = run(a.per_effect, a.seed, effects, verbose=a.verbose, jobs=a.jobs, duration=a.duration,
+              dt=None if a.rate is None else 1.0 / a.rate)
     print(f"\n{'effect':<20}{'n':>4}{'top-1':>8}{'mean red.':>11}")
     for lab, row in res["per_effect"].items():
         mr = row["mean_reduction"]

@@ -219,6 +219,21 @@ def test_kuka_axis3_gravity_with_the_arm_pose_passes_held_out(shared_data):
     assert d.rounds[1]["tried"][0]["reduction"] > 0.2
 
 
+def test_gap_benchmark_refuses_bad_arguments_before_generating_anything():
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    for args, says in ((["--rate", "10"], "--rate within 250-100000 Hz"), (["--jobs", "0"], "--jobs must be >= 1"),
+                       (["--effects", "friction"], "unknown label(s) friction")):
+        r = subprocess.run([sys.executable, str(root / "bench" / "gap_benchmark.py"), *args], capture_output=True,
+                           text=True, env=env, timeout=120)
+        assert r.returncode == 2 and says in r.stderr and not r.stdout
+
+
 @pytest.mark.slow
 def test_reduced_gap_benchmark_one_log_per_effect():
     """The benchmark of bench/gap_benchmark.py, one 3 s log at 2 kHz per label (seeded)."""
