@@ -331,6 +331,32 @@ def decimate_log(log: AxisLog, cutoff_hz: float) -> tuple[AxisLog, int]:
     return AxisLog.from_arrays(log.t[sl], cols, log.meta, path=log.path), m
 
 
+def _decimation_fits(n: int, dt: float, cutoff_hz: float) -> bool:
+    """``decimate_log`` accepts a part of n samples at this band (its transients and 50 samples)."""
+    m = int(math.floor(1.0 / (4.0 * cutoff_hz * dt) + 1e-3))
+    return m <= 1 or n > 2 * int(math.ceil(2.0 / (cutoff_hz * dt))) + 50 * m
+
+
+def _band_for_parts(fc: float, fc_max: float, n: int, dt: float, notes: list) -> float:
+    """The gap's band f_c [Hz], raised (at most to ``fc_max``, the requested band) until the
+    shorter part (n samples) holds its filter transients and 50 decimated samples: a band
+    narrowed to half the current loop's bandwidth (fs / 80 at least) needs ~17 / f_c
+    seconds per part (a 4 s log at 1 kHz: its 1.2 s held-out part fell 10 % short)."""
+    if _decimation_fits(n, dt, fc):
+        return fc
+    for k in range(1, 60):
+        f = fc * 1.05 ** k
+        if f > fc_max:
+            break
+        if _decimation_fits(n, dt, f):
+            notes.append(f"band raised from {fc:.4g} to {f:.4g} Hz: the shorter part ({n * dt:.3g} s) is too short "
+                         "for the narrower band's filter transients")
+            return f
+    raise DataError(f"the shorter part of the log ({n} samples, {n * dt:.3g} s) is too short for the gap's "
+                    f"{fc:.4g} Hz band (needs about {17.0 / (fc * dt):.0f} samples): record a longer log, pass a "
+                    "larger --holdout or a separate --validate log")
+
+
 def _with_channel(log: AxisLog, channel: str, values: np.ndarray) -> AxisLog:
     cols = dict(log.columns)
     cols[channel] = values
@@ -1984,6 +2010,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
             fc = max(0.5 * f_cl, MIN_BAND / dt_log)
             notes.append(f"band limited to {fc:.4g} Hz: half the current loop's bandwidth ({f_cl:.4g} Hz), "
                          f"at least fs * {MIN_BAND:g}")
+    fc = _band_for_parts(fc, band / dt_log, min(raw_train.t.size, raw_held.t.size), dt_log, notes)
     train, m_tr = decimate_log(raw_train, fc)
     held, m_h = decimate_log(raw_held, fc)
     if m_tr > 1:

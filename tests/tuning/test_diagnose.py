@@ -481,3 +481,19 @@ def test_play_at_the_scans_lower_edge_is_no_backlash():
     assert d.selected == []
     bl = next(c for c in d.candidates if c.effect == "backlash")
     assert not bl.significant and "lower edge" in bl.reason
+
+
+def test_band_is_raised_for_a_short_part_or_the_log_is_refused_with_what_to_do():
+    from tuning.diagnose import _band_for_parts, _decimation_fits
+
+    # a 4 s log at 1 kHz, band narrowed to fs / 80 = 12.5 Hz: its 1.2 s held-out part needs
+    # 2 * ceil(2 / (12.5 * 1e-3)) + 50 * 20 = 1320 samples (decimate_log's rule, exact)
+    assert not _decimation_fits(1200, 1e-3, 12.5) and _decimation_fits(1321, 1e-3, 12.5)
+    notes = []
+    f = _band_for_parts(12.5, 50.0, 1200, 1e-3, notes)
+    # the smallest step of 5 % that fits: 12.5 * 1.05^k, k = 2 (13.78 Hz: 2 * 146 + 50 * 18 = 1192)
+    assert f == pytest.approx(12.5 * 1.05 ** 2, rel=1e-12) and _decimation_fits(1200, 1e-3, f)
+    assert "band raised from 12.5" in notes[0]
+    assert _band_for_parts(12.5, 50.0, 4000, 1e-3, []) == 12.5  # long enough: unchanged
+    with pytest.raises(DataError, match="too short for the gap's 12.5 Hz band.*longer log.*--holdout"):
+        _band_for_parts(12.5, 14.0, 600, 1e-3, [])
