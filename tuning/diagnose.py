@@ -1365,10 +1365,13 @@ def _try_flexibility(ctx, ev, selected, current: _Scored, rule: SignificanceRule
         reasons.append(f"damping ratio at its bound {ZETA_BOUNDS[0]:g}: a line, not a load resonance")
     if e.rho >= 0.99 * RHO_BOUNDS[1]:
         reasons.append(f"J_load / J at its bound {RHO_BOUNDS[1]:g}: no motor left to resonate against")
-    if not (e.J > 0 and J_RATIO[0] <= e.J / ctx.J <= J_RATIO[1]):
+    # the matched J (the gap's band) lies between the motor's J (1 - rho) and the total J: a
+    # band above the resonance sees the motor alone (a compliance at 117 Hz, rho 0.62, 8 kHz:
+    # matched J 2.5x below the total, the two-mass fit right within 5 %)
+    hi = J_RATIO[1] / max(1.0 - e.rho, 1e-9)
+    if not (e.J > 0 and J_RATIO[0] <= e.J / ctx.J <= hi):
         reasons.append(f"the band's inertia {e.J:.3g} disagrees with the matched J = {ctx.J:.3g} "
-                       f"(outside {J_RATIO[0]:g}-{J_RATIO[1]:g}x): "
-                       "the band is not a two-mass plant")
+                       f"(outside {J_RATIO[0]:g}-{hi:.3g}x): the band is not a two-mass plant")
     w0 = 2 * math.pi * e.f_load
     jl = e.rho * e.J
     params = {"J_load": jl, "J_frac": e.rho, "f_load_hz": e.f_load, "zeta": e.zeta, "stiffness": jl * w0 * w0,
