@@ -1366,8 +1366,8 @@ def _try_flexibility(ctx, ev, selected, current: _Scored, rule: SignificanceRule
     if e.rho >= 0.99 * RHO_BOUNDS[1]:
         reasons.append(f"J_load / J at its bound {RHO_BOUNDS[1]:g}: no motor left to resonate against")
     # the matched J (the gap's band) lies between the motor's J (1 - rho) and the total J: a
-    # band above the resonance sees the motor alone (a compliance at 117 Hz, rho 0.62, 8 kHz:
-    # matched J 2.5x below the total, the two-mass fit right within 5 %)
+    # band above the resonance sees the motor alone (a 10 s log at 8 kHz, compliance at 117 Hz:
+    # fitted at 123 Hz, rho 0.62, band J 2.5x the matched J; its J_load 2.3x the truth)
     hi = J_RATIO[1] / max(1.0 - e.rho, 1e-9)
     if not (e.J > 0 and J_RATIO[0] <= e.J / ctx.J <= hi):
         reasons.append(f"the band's inertia {e.J:.3g} disagrees with the matched J = {ctx.J:.3g} "
