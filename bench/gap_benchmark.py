@@ -37,6 +37,7 @@ from twin.params import CascadeGains, FOPIGains
 from twin.plants import ER20C_AXIS4
 
 LABELS = EFFECT_NAMES + ("none",)
+DROPPABLE = ("u_q", "i_q_ref", "vel", "vel_ref")  # columns a drive may not log
 
 
 def _trajectory(rng: np.random.Generator, T: int, dt: float) -> np.ndarray:
@@ -155,9 +156,10 @@ def log_rng(seed: int, label: str, index: int) -> np.random.Generator:
 
 
 def diagnose_one(job: tuple[int, str, int], verbose: bool = False, duration: float = 4.0,
-                 dt: float | None = None) -> tuple[tuple, str]:
-    """Generate and diagnose one benchmark log (``make_log``'s duration [s] and dt [s]);
-    returns ((hidden, top-1, reduction), printed line)."""
+                 dt: float | None = None, drop: tuple = ()) -> tuple[tuple, str]:
+    """Generate and diagnose one benchmark log (``make_log``'s duration [s] and dt [s]; the
+    columns in ``drop`` removed, as a drive that does not log them); returns
+    ((hidden, top-1, reduction), printed line)."""
     from tuning.diagnose import diagnose
 
     seed, lab, i = job
@@ -168,6 +170,8 @@ def diagnose_one(job: tuple[int, str, int], verbose: bool = False, duration: flo
             break
         except UnstableError:
             continue
+    if drop:
+        log = AxisLog.from_arrays(log.t, {c: v for c, v in log.columns.items() if c not in drop}, log.meta)
     try:
         d = diagnose(log, None, rng=np.random.default_rng([seed, LABELS.index(lab), i, 1]))
     except DataError as exc:  # the diagnosis refuses a log that lacks what it needs: a miss
@@ -181,19 +185,19 @@ def diagnose_one(job: tuple[int, str, int], verbose: bool = False, duration: flo
 
 
 def run(per_effect: int, seed: int, effects=LABELS, verbose: bool = False, jobs: int = 1, duration: float = 4.0,
-        dt: float | None = None) -> dict:
+        dt: float | None = None, drop: tuple = ()) -> dict:
     """Generate and diagnose ``per_effect`` logs per label; ``jobs`` worker processes; log
     ``duration`` [s] and sample time ``dt`` [s] (None: drawn per log, as ``make_log``)."""
     todo = [(seed, lab, i) for lab in effects for i in range(per_effect)]
     results = []
     if jobs <= 1:
-        outs = (diagnose_one(j, verbose, duration, dt) for j in todo)
+        outs = (diagnose_one(j, verbose, duration, dt, drop) for j in todo)
     else:
         from concurrent.futures import ProcessPoolExecutor
         from functools import partial
 
         pool = ProcessPoolExecutor(jobs)
-        outs = pool.map(partial(diagnose_one, verbose=verbose, duration=duration, dt=dt), todo)
+        outs = pool.map(partial(diagnose_one, verbose=verbose, duration=duration, dt=dt, drop=drop), todo)
     for res, line in outs:
         results.append(res)
         print(line, flush=True)
@@ -209,6 +213,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=4.0, help="log length [s] (default 4)")
     ap.add_argument("--rate", type=float, default=None,
                     help="log (and control) rate [Hz]; default: drawn per log from 2, 4, 8 kHz")
+    ap.add_argument("--drop", default="", help="comma-separated columns to remove from every log, as a drive "
+                    f"that does not log them (of {', '.join(DROPPABLE)})")
     ap.add_argument("--effects", default=",".join(LABELS),
                     help=f"comma-separated labels to generate (default all: {','.join(LABELS)})")
     a = ap.parse_args()
@@ -216,11 +222,14 @@ def main() -> None:
     unknown = [e for e in effects if e not in LABELS]
     if unknown:
         ap.error(f"unknown label(s) {', '.join(unknown)}; valid: {', '.join(LABELS)}")
+    drop = tuple(c.strip() for c in a.drop.split(",") if c.strip())
+    if any(c not in DROPPABLE for c in drop):
+        ap.error(f"--drop: only {', '.join(DROPPABLE)} can be dropped (pos and i_q are what a diagnosis needs)")
     if not (a.jobs >= 1 and 1.0 <= a.duration <= 600.0 and (a.rate is None or 250.0 <= a.rate <= 100e3)):
         ap.error("--jobs must be >= 1, --duration within 1-600 s, --rate within 250-100000 Hz")
     t0 = time.perf_counter()
     res = run(a.per_effect, a.seed, effects, verbose=a.verbose, jobs=a.jobs, duration=a.duration,
-              dt=None if a.rate is None else 1.0 / a.rate)
+              dt=None if a.rate is None else 1.0 / a.rate, drop=drop)
     print(f"\n{'effect':<20}{'n':>4}{'top-1':>8}{'mean red.':>11}")
     for lab, row in res["per_effect"].items():
         mr = row["mean_reduction"]

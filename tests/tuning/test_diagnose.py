@@ -228,7 +228,8 @@ def test_gap_benchmark_refuses_bad_arguments_before_generating_anything():
     root = Path(__file__).resolve().parents[2]
     env = dict(os.environ, PYTHONPATH=str(root))
     for args, says in ((["--rate", "10"], "--rate within 250-100000 Hz"), (["--jobs", "0"], "--jobs must be >= 1"),
-                       (["--effects", "friction"], "unknown label(s) friction")):
+                       (["--effects", "friction"], "unknown label(s) friction"),
+                       (["--drop", "pos"], "--drop: only u_q, i_q_ref")):
         r = subprocess.run([sys.executable, str(root / "bench" / "gap_benchmark.py"), *args], capture_output=True,
                            text=True, env=env, timeout=120)
         assert r.returncode == 2 and says in r.stderr and not r.stdout
