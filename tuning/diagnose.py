@@ -1824,6 +1824,13 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
         if not forms:
             return None, None
         return _scan(ev, selected, forms)
+    if effect == "delay" and ev.loop is not None:
+        # the channel is the current loop replayed with the DATASHEET R, L (no u_q to re-match
+        # them): a shift of it mimics their error. Measured with u_q dropped from benchmark logs
+        # (seed 9302): effect-free logs 8.5-20 % "delay", true delays 7-19 %: no rule separates them
+        raise DataError("without u_q a delay of the replayed current loop cannot be told from the error of its "
+                        "datasheet R, L; log u_q (or pass a log without i_q_ref: the measured current is then the "
+                        "channel)")
     if effect == "delay":
         d_max = max(20 * ctx.dt_log, 0.5 / ctx.fc)
         grid = np.unique(np.concatenate([np.arange(1, 9) * 0.25 * ctx.dt_log,

@@ -498,3 +498,18 @@ def test_band_is_raised_for_a_short_part_or_the_log_is_refused_with_what_to_do()
     assert _band_for_parts(12.5, 50.0, 4000, 1e-3, []) == 12.5  # long enough: unchanged
     with pytest.raises(DataError, match="too short for the gap's 12.5 Hz band.*longer log.*--holdout"):
         _band_for_parts(12.5, 14.0, 600, 1e-3, [])
+
+
+def test_no_delay_is_claimed_on_a_replayed_current_loop_without_u_q():
+    # benchmark seed 9302, first effect-free log, u_q dropped (a drive that logs i_q_ref but
+    # not its voltage): the current loop is replayed with the datasheet R, L (+-10 % off),
+    # and a shift of that replay removed 20.4 % of the gap: reported as "delay" before.
+    # Without u_q the delay is not identifiable there (effect-free 8.5-20 %, real delays 7-19 %)
+    from bench.gap_benchmark import log_rng, make_log
+
+    log = make_log("none", log_rng(9302, "none", 0))
+    log = AxisLog.from_arrays(log.t, {c: v for c, v in log.columns.items() if c != "u_q"}, log.meta)
+    d = diagnose(log, None, rng=np.random.default_rng(0), candidates=("delay", "coulomb_friction"))
+    assert d.channel == "i_q_ref" and d.selected == []
+    c = next(c for c in d.candidates if c.effect == "delay")
+    assert not c.significant and "without u_q" in c.reason
