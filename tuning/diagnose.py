@@ -1208,7 +1208,8 @@ def _resonance_scan(ctx: _Context, ev: _Evaluator, selected: list[_Form], curren
                 best = (float(r @ y) ** 2 / yy, float(f0), z)
     if best is None:
         raise DataError("no load resonance with a positive load inertia fits the training residual")
-    return _resonance_form(ctx, best[1], best[2], grid.size * len(zetas)), None
+    f = _resonance_form(ctx, best[1], best[2], grid.size * len(zetas))
+    return replace(f, scan_value={**f.scan_value, "zeta_top": zetas[-1]}), None
 
 
 def _flex_split(ev: _Evaluator, ctx: _Context) -> float:
@@ -1918,6 +1919,12 @@ def _try(effect, ctx, ev, selected, current: _Scored, rule: SignificanceRule, no
         # i.e. a correction at every reversal, not a play (an effect-free 8 kHz log: 24 %)
         reasons.append(f"play width {form.scan_value['width']:.3g} rad at the scan's lower edge "
                        f"(< {edge:.3g} rad): no play resolved")
+    top = form.scan_value.get("zeta_top")
+    if effect == "flexibility" and top is not None and form.scan_value["zeta"] >= top:
+        # as on the evidence band: a fit at the damping grid's top is a broad trend, not a
+        # peak (measured-current logs, u_q and i_q_ref dropped: backlash, cogging and delay
+        # logs were taken for 47-127 Hz "compliances" at 23-50 %, every one at zeta 0.15)
+        reasons.append(f"damping ratio at the scan's top {top:g}: a broad trend, not a resonance peak")
     res = CandidateResult(effect, params, sc.rms_held, red, not reasons, p, ci_ok, "; ".join(reasons))
     if effect == "backlash" and not res.significant and ctx.J > 0 and _flex_inputs(ev) is not None:
         try:
