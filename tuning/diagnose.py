@@ -1274,21 +1274,26 @@ def _evidence_inputs(ctx, ev, current: _Scored, rule: SignificanceRule) -> dict:
     return ev.evidence
 
 
-def _try_play_evidence(ctx, ev, selected, current: _Scored, rule: SignificanceRule, res: CandidateResult,
-                       form: _Form | None):
+def _play_widths(ctx: _Context) -> np.ndarray:
+    """Plays scanned [rad or m]: ``PLAY_WIDTHS`` geometric, 1-100 % of min(5 % of the travel,
+    0.5 rad) (1 % of the travel on a prismatic joint)."""
+    span = max(ctx.pos_hi - ctx.pos_lo, 1e-12)
+    w_hi = min(0.05 * span, 0.5 if ctx.joint_type == "revolute" else 0.01 * span)
+    return np.geomspace(w_hi / 100, w_hi, PLAY_WIDTHS)
+
+
+def _try_play_evidence(ctx, ev, selected, current: _Scored, rule: SignificanceRule, res: CandidateResult):
     """Backlash judged on the forward evidence band (``tuning.play``) when the command
     channel's play form was not significant (``res``): the play predicting the band-passed
-    motor position from the current rebuilt from u_q, vs the rigid plant, held-out (the
-    candidate's ``reduction`` then), >= ``min_reduction_dynamic``; F-test on the training
-    output error (Bonferroni by the widths tried); J_load's interval above 0; the band's
-    inertia within a factor 2 of the matched J; the width above the scan's second point.
-    The effort model then gets the command channel's play form at that width (J_load
-    re-matched: ``params.effort_reduction``). Returns the better-founded result: this one
-    if significant, else ``res``."""
+    motor position from the current rebuilt from u_q, vs the rigid plant, held-out in the
+    median window (the candidate's ``evidence_reduction``), >= ``min_reduction_dynamic``;
+    F-test on the training output error (Bonferroni by the widths tried); J_load's interval
+    above 0; the band's inertia within ``J_RATIO`` of the matched J; the width above the
+    scan's second point. The effort model then gets the command channel's play form at that
+    width (J_load re-matched; its channel reduction is the candidate's ``reduction``).
+    Returns (result, scored, form) when significant there, else None (``res`` stands)."""
     if ev.play is None:
-        span = max(ctx.pos_hi - ctx.pos_lo, 1e-12)
-        w_hi = min(0.05 * span, 0.5 if ctx.joint_type == "revolute" else 0.01 * span)
-        grid = np.geomspace(w_hi / 100, w_hi, PLAY_WIDTHS)
+        grid = _play_widths(ctx)
         ev_in = _evidence_inputs(ctx, ev, current, rule)
         joined = abs(float(ev.raw_held.t[0]) - float(ev.raw_train.t[-1]) - ctx.dt_log) < 0.5 * ctx.dt_log
         e = play_evidence(ev_in["train"], ev_in["held"], f_split=_flex_split(ev, ctx), widths=grid, joined=joined,
@@ -1801,11 +1806,9 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
     if effect == "backlash":
         if not ctx.J > 0:
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
-        span = max(ctx.pos_hi - ctx.pos_lo, 1e-12)
-        w_hi = min(0.05 * span, 0.5 if ctx.joint_type == "revolute" else 0.01 * span)
         # the play alone: the two-mass spring below the split (a floating load coupled in the
         # mean) was the false alarm on effect-free logs (25 %, docs/diagnosis.md)
-        return _play_scan(ev, ctx, selected, np.geomspace(w_hi / 100, w_hi, PLAY_WIDTHS))
+        return _play_scan(ev, ctx, selected, _play_widths(ctx))
     if effect == "flexibility":  # without u_q: the exact resonance form in the gap's band (H18)
         if not ctx.J > 0:
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
@@ -1928,7 +1931,7 @@ def _try(effect, ctx, ev, selected, current: _Scored, rule: SignificanceRule, no
     res = CandidateResult(effect, params, sc.rms_held, red, not reasons, p, ci_ok, "; ".join(reasons))
     if effect == "backlash" and not res.significant and ctx.J > 0 and _flex_inputs(ev) is not None:
         try:
-            on_band = _try_play_evidence(ctx, ev, selected, current, rule, res, form)
+            on_band = _try_play_evidence(ctx, ev, selected, current, rule, res)
         except (DataError, ParameterError, ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
             notes.append(f"backlash: not fitted on the evidence band ({exc})")
             on_band = None
