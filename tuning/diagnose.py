@@ -709,42 +709,13 @@ def _cogging_form(ctx: _Context, periods: int, scanned: int) -> _Form:
                  amplitude=("cogging.a_sin", "cogging.a_cos"), scan_value={"periods": periods})
 
 
-def _two_mass(ctx: _Context, effect: str) -> _Form:
-    """The two-mass spring form (``effect_torque("flexibility")``), J_load as a fraction of J.
-
-    ``flexibility``: a gear compliance, load frequency sqrt(k / J_load) from ctx.f_split to
-    1.5 f_c. ``backlash``: a load floating in a play, coupled only in the mean: the same
-    form below ctx.f_split (the dynamic dead-zone form cannot place the load inside the
-    play on held-out data: a bouncing contact, docs/diagnosis.md).
-    """
-    f_lo, f_hi = (max(0.02 * ctx.fc, ctx.f_split), 1.5 * ctx.fc) if effect == "flexibility" \
-        else (0.02 * ctx.fc, max(ctx.f_split, 0.03 * ctx.fc))
-
-    def to_rows(p):
-        jl = p[:, 0] * ctx.J
-        k = jl * (2 * math.pi * p[:, 1]) ** 2
-        c = 2.0 * p[:, 2] * np.sqrt(k * jl)
-        return np.column_stack([k, c, jl])
-    lo, hi = (0.02, f_lo, 0.01), (3.0, f_hi, 1.0)
-    pnames = ("J_frac", "f_load", "zeta")
-
-    def fn(p, pos, vel, acc):
-        return effect_torque("flexibility", to_rows(p), pos, vel, acc, dt=ctx.dt)
-
-    term = _filtered_term(effect, pnames, lo, hi, fn, ctx, False)
-    n = effect + "."
-
-    def physical(P):
-        row = to_rows(np.array([[P[n + q] for q in pnames]]))[0]
-        key = "f_load_hz" if effect == "flexibility" else "f_coupling_hz"
-        return {"stiffness": row[0], "damping": row[1], "J_load": row[2], key: P[n + "f_load"]}
-
-    amp = (n + "J_frac",)
-    return _Form(effect, (term,), k=len(pnames), physical=physical, amplitude=amp, nonneg=amp)
-
-
 PLAY_WIDTHS = 16  # play widths scanned (geometric, 1-100 % of the bound): the fit is sharp in the width
 PLAY_BAND = 2.0  # motion band of the play model [multiples of f_c]: impact times resolved better than at f_c
+
+
+def _parts_joined(ev: _Evaluator, dt: float) -> bool:
+    """The held-out part follows the training part in time (a time split, last part held out)."""
+    return abs(float(ev.raw_held.t[0]) - float(ev.raw_train.t[-1]) - dt) < 0.5 * dt
 
 
 def _play_motion(ev: _Evaluator, ctx: _Context) -> tuple:
@@ -777,7 +748,7 @@ def _play_motion(ev: _Evaluator, ctx: _Context) -> tuple:
         v = np.gradient(p, dt)
         return v, np.gradient(v, dt)
 
-    joined = abs(float(he.t[0]) - float(tr.t[-1]) - dt) < 0.5 * dt
+    joined = _parts_joined(ev, dt)
     if joined:
         v, a = motion((tr, he))
         k = tr.t.size
@@ -1295,8 +1266,8 @@ def _try_play_evidence(ctx, ev, selected, current: _Scored, rule: SignificanceRu
     if ev.play is None:
         grid = _play_widths(ctx)
         ev_in = _evidence_inputs(ctx, ev, current, rule)
-        joined = abs(float(ev.raw_held.t[0]) - float(ev.raw_train.t[-1]) - ctx.dt_log) < 0.5 * ctx.dt_log
-        e = play_evidence(ev_in["train"], ev_in["held"], f_split=_flex_split(ev, ctx), widths=grid, joined=joined,
+        e = play_evidence(ev_in["train"], ev_in["held"], f_split=_flex_split(ev, ctx), widths=grid,
+                          joined=_parts_joined(ev, ctx.dt_log),
                           **ev_in["drive"])
         ev.play = (e, float(grid[1])) if e is not None else False
     if ev.play is False:
@@ -1336,11 +1307,12 @@ def _try_play_evidence(ctx, ev, selected, current: _Scored, rule: SignificanceRu
 def _try_flexibility(ctx, ev, selected, current: _Scored, rule: SignificanceRule, notes: list):
     """Flexibility judged on its evidence band (``tuning.flexibility``): the two-mass plant
     predicting the band-passed motor position from the current rebuilt from u_q, vs the
-    rigid plant, on held-out data (this is the candidate's ``reduction``); F-test on the
-    training output error (Bonferroni by the grid); rho's interval excludes 0; the band's
-    inertia agrees with the inverse model's. The effort model then gets the compliance at
-    that f0, zeta (``_resonance_form``, J_load re-matched in the gap's band:
-    ``params.effort_reduction``)."""
+    rigid plant, on held-out data within an octave of the resonance (the candidate's
+    ``evidence_reduction``); F-test on the training output error (Bonferroni by the grid);
+    rho's interval excludes 0; zeta and rho off their bounds; the band's inertia agrees with
+    the inverse model's. The effort model then gets the compliance at that f0, zeta
+    (``_resonance_form``, J_load re-matched in the gap's band; its channel reduction is the
+    candidate's ``reduction``)."""
     if not ctx.J > 0:
         return CandidateResult("flexibility", {}, None, None, False,
                                reason=f"not identifiable: the matched inertia J = {ctx.J:.3g} is not positive"), \
@@ -1813,10 +1785,6 @@ def _forms_for(effect: str, ctx: _Context, ev: _Evaluator, selected: list[_Form]
         if not ctx.J > 0:
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
         return _resonance_scan(ctx, ev, selected, base)
-    if effect in ("backlash", "flexibility"):
-        if not ctx.J > 0:
-            raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
-        return _two_mass(ctx, effect), None
     if effect == "cogging":
         n, scanned, _ = _cogging_periods(ctx, base.fit, ev._apply(ev.train, selected, "train"))
         return (_cogging_form(ctx, n, scanned), None) if n else (None, None)

@@ -12,7 +12,7 @@ from servotwin.cli import main as cli_main
 from tuning.diagnose import FORMAT, SignificanceRule, check_suitable, diagnose, f_test, format_summary, write_report
 from tuning.diagnose import _voltage_delay  # the delay evidence, tested against a closed form
 from twin.axislog import AxisLog, write_axis_log
-from twin.errors import DataError, LogFormatError, ParameterError
+from twin.errors import DataError, ParameterError
 
 
 def _sine_log(T=6000, dt=5e-4, tau_c=0.0, noise=0.002, rng=None, kind="sine"):
