@@ -81,21 +81,31 @@ class EvidenceBand:
     """
 
     def __init__(self, pos, tau, dt, f_lo, f_hi, b):
-        hp = signal.butter(4, 2 * f_lo * dt, "highpass", output="sos")
-        lp = signal.butter(4, min(2 * f_hi * dt, 0.95), output="sos")
-        x = signal.sosfiltfilt(lp, signal.sosfiltfilt(hp, np.vstack([pos, tau]), axis=-1), axis=-1)
-        m = max(1, int(math.floor(1.0 / (4.0 * f_hi * dt) + 1e-3)))
-        edge = int(math.ceil(2.0 / (f_lo * dt)))  # the band-pass's transients
-        x = x[:, edge:x.shape[1] - edge:m]
-        self.dt = dt * m
+        self._hp = signal.butter(4, 2 * f_lo * dt, "highpass", output="sos")
+        self._lp = signal.butter(4, min(2 * f_hi * dt, 0.95), output="sos")
+        self._m = max(1, int(math.floor(1.0 / (4.0 * f_hi * dt) + 1e-3)))
+        self._edge = int(math.ceil(2.0 / (f_lo * dt)))  # the band-pass's transients
+        x = self._band(np.vstack([pos, tau]))
+        self.dt = dt * self._m
         n = x.shape[1]
-        a = 2 * math.pi * f_lo
+        self._a = a = 2 * math.pi * f_lo
         self.n, self.N = n, 1 << int(math.ceil(math.log2(n + 8.0 / (a * self.dt) + 16)))
         self.s = 2j * math.pi * np.fft.rfftfreq(self.N, self.dt)
         self.keep = slice(min(int(math.ceil(3.0 / (a * self.dt))), n // 2), n)
         self.tau_f = np.fft.rfft(x[1], self.N) / (self.s + a) ** 2
         y = np.fft.irfft(self.s * (self.s + b) / (self.s + a) ** 2 * np.fft.rfft(x[0], self.N), self.N)
         self.y = y[:n][self.keep]
+
+    def _band(self, x: np.ndarray) -> np.ndarray:
+        """Band-pass (zero phase), transients dropped, decimated: rows of x at the log rate."""
+        x = signal.sosfiltfilt(self._lp, signal.sosfiltfilt(self._hp, x, axis=-1), axis=-1)
+        return x[..., self._edge:x.shape[-1] - self._edge:self._m]
+
+    def rigid_response(self, torque: np.ndarray) -> np.ndarray:
+        """The rigid plant's predicted output per unit 1 / J for another torque [N m] at the log
+        rate (same band, decimation and weighting as ``q(0, 0, 0)`` for the part's own torque)."""
+        t = np.fft.rfft(self._band(np.asarray(torque, dtype=float)), self.N) / (self.s + self._a) ** 2
+        return np.fft.irfft(t, self.N)[:self.n][self.keep]
 
     def q(self, f0: float, zeta: float, rho: float) -> np.ndarray:
         """Predicted output per unit 1 / J (rho = 0: the rigid model)."""

@@ -180,7 +180,7 @@ def play_evidence(train: dict, held: dict, *, dt: float, R: float, L: float, ke:
             parts = (basis[:pos[0].size], basis[pos[0].size:])
         else:
             parts = tuple(play_basis(v_, a_, dt, 0.5 * width) for v_, a_ in motion)
-        g_tr, g_he = (EvidenceBand(p, x, dt, f_lo, f_hi, b).q(0.0, 0.0, 0.0) for p, x in zip(pos, parts))
+        g_tr, g_he = (band.rigid_response(x) for band, x in zip(bands, parts))
         X = np.column_stack([q_tr, -g_tr])
         coef, _ = optimize.nnls(X, tr.y)  # 1 / J >= 0 and J_load / J >= 0
         rss = float(np.sum((tr.y - X @ coef) ** 2))

@@ -54,3 +54,17 @@ def test_median_window_reduction_ignores_one_lost_window():
                      (0.4,) * 7 + (-3.0,), 16)
     assert e.reduction == pytest.approx(0.4, abs=1e-12)
     assert e.rms_reduction == pytest.approx(-0.2, abs=1e-12)  # 1 - 1.2 / 1.0
+
+
+def test_rigid_response_is_the_band_of_another_torque_exactly():
+    # EvidenceBand.rigid_response(x) must be what a band built on x as its own torque predicts
+    # (the play basis is passed through the part's band without filtering the position again):
+    # the same filters and FFTs, so equal to rounding (bound 1e-12 relative)
+    from tuning.evidence_band import EvidenceBand
+
+    rng = np.random.default_rng(0)
+    n, dt = 8000, 2.5e-4
+    pos, tau, x = np.cumsum(rng.standard_normal(n)) * 1e-3, rng.standard_normal(n), rng.standard_normal(n)
+    ref = EvidenceBand(pos, x, dt, 20.0, 400.0, 3.0).q(0.0, 0.0, 0.0)
+    got = EvidenceBand(pos, tau, dt, 20.0, 400.0, 3.0).rigid_response(x)
+    assert np.max(np.abs(got - ref)) <= 1e-12 * np.max(np.abs(ref))
