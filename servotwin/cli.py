@@ -4,7 +4,8 @@ Each subcommand lives in the package that owns its job and is imported only when
 subcommand runs, so ``servotwin --help`` stays fast and ``twin`` never imports
 ``tuning`` or ``viewer``. A command module exposes ``add_arguments(parser)`` and
 ``run(args) -> int``. Any :class:`twin.errors.TwinError` becomes one line on stderr and
-exit status 2 (usage / data error).
+exit status 2 (usage / data error); so does a stray ``OSError`` (last line of defence:
+the commands check their outputs first, :mod:`twin.outputs`).
 """
 
 from __future__ import annotations
@@ -64,6 +65,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except (TwinError, ModelFileError) as exc:
         print(f"servotwin {name}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # last line of defence: an OS error no command turned into its own message
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"servotwin {name}: error:{where} {exc.strerror or exc}; check the path, its permissions and "
+              "free space", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"servotwin {name}: interrupted", file=sys.stderr)

@@ -239,6 +239,11 @@ def run_cli(args) -> int:
     """``servotwin tune --batch SPEC.yaml | --variants payload=... | --logs FOLDER``."""
     import yaml
 
+    from twin.outputs import OutputPlan
+
+    if args.plot is not None:
+        raise ParameterError(f"--plot {args.plot}: a batch writes no figure; drop --plot (the batch JSON is --json)")
+    outputs = OutputPlan().file("--json", args.json).check()  # before the batch, not after it
     d = {"controller": args.controller, "particles": args.particles, "iterations": args.iterations,
          "seed": args.seed, "method": args.optimizer, "step_rpm": args.step, "duration": args.duration,
          "dt": args.dt, "max_overshoot_pct": args.max_overshoot, "verify_arm": not args.no_arm}
@@ -265,10 +270,10 @@ def run_cli(args) -> int:
         jobs += log_jobs(args.logs, **d)
     batch = run_batch(jobs, workers=args.workers, progress=not args.quiet)
     print(summary_table(batch))
+    with outputs.staging() as stage:
+        if args.json is not None:
+            stage.json("--json", batch)
     if args.json is not None:
-        from tuning.tune_cli import write_json
-
-        write_json(args.json, batch)
         print(f"json: {args.json}")
     return 0 if all(r["status"] == "ok" for r in batch["results"]) else 1
 

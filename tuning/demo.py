@@ -1,6 +1,6 @@
 """``servotwin demo``: the paper's whole framework, end to end, on embedded defaults.
 
-1. A fresh SQLite store in ``--out`` (default ``servotwin-out``); the physical stand-in
+1. A new SQLite store in ``--out`` (default ``servotwin-out``); the physical stand-in
    (:mod:`twin.standin`: MuJoCo arm, axis-4 dq PMSM drive with effects the twin does not
    model) starts as its own process in fast mode with the lockstep barrier, so every
    decision of the twin lands on the same cycle on every run (``--realtime``: paced to
@@ -21,6 +21,14 @@
    plants, which the diagnosis reports as a plant change instead of blaming an effect).
    ``--monitor`` starts the browser monitor (``servotwin monitor --db URL``, its own
    process) on the demo's store and keeps it open after the demo until Ctrl-C.
+
+Outputs (:func:`plan_outputs`): ``--out`` and ``--json`` are checked before the run (a
+bad path fails at once, nothing is created); the run writes into a temporary folder
+beside ``--out`` (inside it when it exists) and everything is renamed into place only
+when the run succeeded. An earlier demo in ``--out`` is never deleted: this run's store
+and log get the next free number (``servotwin-demo-2.sqlite``, ``demo_axis4-2.csv``),
+printed at the start; ``--force`` replaces the earlier ones. With ``--monitor`` the
+monitor watches the temporary store during the run and is restarted on the final one.
 
 The table rows are the first cycle that ran with each controller and was confirmed on
 the machine (``verified_on_physical``), before the payload change. opt-IOPI and
@@ -60,7 +68,6 @@ rise time (10 -> 90 %) and settling time describe such responses.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import signal
 import subprocess
@@ -82,6 +89,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options."""
     parser.add_argument("--out", type=Path, default=Path("servotwin-out"), help="output folder (default: %(default)s)")
     parser.add_argument("--json", type=Path, default=None, metavar="OUT", help="write the results as JSON (demo/1)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an earlier demo's store and log in --out (default: keep them; this run's "
+                             "files get the next free number, servotwin-demo-2.sqlite, demo_axis4-2.csv)")
     parser.add_argument("--monitor", action="store_true", help="open the browser monitor on the demo's store")
     parser.add_argument("--port", type=int, default=8080, help="monitor port with --monitor (default 8080)")
     parser.add_argument("--cycles", type=int, default=8, help="motion cycles of the stand-in (default 8, >= 4)")
@@ -122,71 +132,130 @@ class _Progress:
 
 def run(args: argparse.Namespace) -> int:
     """Run the demo (module docstring); returns 0, or 1 if the loop did not get through."""
+    from twin.demo import DB_NAME
+
+    _check(args)
+    force = bool(getattr(args, "force", False))
+    plan, names = plan_outputs(args.out, args.json, force=force)
+    out = Path(args.out)
+    final_url = f"sqlite:///{(out / names['db']).resolve()}"
+    if names["db"] != DB_NAME:
+        print(f"demo: {out} holds an earlier demo; kept. This run writes {names['db']} and {names['log']}.csv/.json "
+              "(--force replaces the earlier one)", flush=True)
+    with plan.staging() as stage:  # everything appears in --out only when the whole run succeeded
+        ok, monitor = _run_staged(args, stage.path("--out"), names, final_url, stage)
+        if force:
+            _drop_sqlite_companions(out / names["db"])
+    print(f"\naxis-4 log: {out / names['log']}.csv + {out / names['log']}.json")
+    print(f"store: {final_url}")
+    if args.json is not None:
+        print(f"results: {args.json}")
+    if monitor is not None:
+        _serve_until_interrupt(_start_monitor(final_url, args.port, _Progress()))
+    return 0 if ok else 1
+
+
+def plan_outputs(out: Path, json_out: Path | None, *, force: bool = False) -> tuple:
+    """The demo's outputs, checked before the run: the ``--out`` folder and ``--json``.
+
+    The demo never deletes an earlier demo: when ``out`` holds one (``servotwin-demo.sqlite``
+    or ``demo_axis4.csv``), this run's files get the first free number, ``servotwin-demo-2.sqlite``
+    and ``demo_axis4-2.csv/.json``; ``force`` replaces the earlier files instead (after the
+    run succeeded). Returns (the checked :class:`twin.outputs.OutputPlan`, {"db": file name,
+    "log": log stem name}).
+    """
+    from twin.demo import DB_NAME as DB, LOG_STEM
+    from twin.outputs import OutputPlan
+
+    out = Path(out)
+    plan = OutputPlan().folder("--out", out).file("--json", json_out).check()
+
+    def taken(db: str, log: str) -> bool:
+        return any((out / n).exists() for n in (db, f"{log}.csv", f"{log}.json"))
+
+    names = {"db": DB, "log": LOG_STEM}
+    if out.is_dir() and not force and taken(DB, LOG_STEM):
+        n = 2
+        while taken(f"{Path(DB).stem}-{n}.sqlite", f"{LOG_STEM}-{n}"):
+            n += 1
+        names = {"db": f"{Path(DB).stem}-{n}.sqlite", "log": f"{LOG_STEM}-{n}"}
+    return plan, names
+
+
+def _drop_sqlite_companions(db: Path) -> None:
+    """Remove the -wal / -shm files of an earlier store about to be replaced (--force)."""
+    for suffix in ("-wal", "-shm"):
+        Path(f"{db}{suffix}").unlink(missing_ok=True)
+
+
+def _run_staged(args, staged: Path, names: dict, final_url: str, stage) -> tuple:
+    """The run itself, writing into the staged folder; returns (ok, monitor process or None)."""
     from tuning.loop import LoopConfig, TwinLoop
-    from twin.demo import fresh_sqlite_url, prepare_out, standin_command, start_process
+    from twin.demo import standin_command, start_process
     from twin.standin import Program
     from twin.store import Store
 
-    _check(args)
-    out = prepare_out(args.out)
-    url = fresh_sqlite_url(out)
+    url = f"sqlite:///{(staged / names['db']).resolve()}"
     say = _Progress()
     prog = Program()
     duration = args.cycles * prog.cycle_s
     payload_at = args.payload_cycle * prog.cycle_s + 2 * (prog.hold_s + prog.rest_s) + 0.5 * prog.move_s
-    say(f"demo: store {url}; stand-in: {args.cycles} cycles of {prog.cycle_s:g} s (+-{prog.step_rpm:g} rpm steps "
-        f"on axis 4, pick-and-place), payload 0 -> 20 kg at t = {payload_at:g} s")
+    say(f"demo: store {final_url}; stand-in: {args.cycles} cycles of {prog.cycle_s:g} s (+-{prog.step_rpm:g} rpm "
+        f"steps on axis 4, pick-and-place), payload 0 -> 20 kg at t = {payload_at:g} s")
     Store(url).close()  # create the schema before other processes open it
     monitor = _start_monitor(url, args.port, say) if args.monitor else None
-    cmd = standin_command(url, RUN_NAME, duration_s=duration, payload_change_at_s=payload_at,
-                          fast=not args.realtime, sync_timeout_s=0.0 if args.realtime else 120.0, seed=args.seed)
-    proc = start_process(cmd, on_line=say)
-    cfg = LoopConfig(match_particles=args.particles, match_iterations=args.match_iterations,
-                     tune_particles=args.particles, tune_iterations=args.iterations, seed=args.seed,
-                     stale_after_s=30.0)
-    loop = TwinLoop(url, RUN_NAME, cfg, log=lambda line: say(line))
-    t_start = time.monotonic()
     try:
-        loop.run(until=lambda lp: proc.poll() is not None and _all_done(lp), timeout_s=args.timeout)
+        cmd = standin_command(url, RUN_NAME, duration_s=duration, payload_change_at_s=payload_at,
+                              fast=not args.realtime, sync_timeout_s=0.0 if args.realtime else 120.0, seed=args.seed)
+        proc = start_process(cmd, on_line=say)
+        cfg = LoopConfig(match_particles=args.particles, match_iterations=args.match_iterations,
+                         tune_particles=args.particles, tune_iterations=args.iterations, seed=args.seed,
+                         stale_after_s=30.0)
+        loop = TwinLoop(url, RUN_NAME, cfg, log=lambda line: say(line))
+        t_start = time.monotonic()
+        try:
+            loop.run(until=lambda lp: proc.poll() is not None and _all_done(lp), timeout_s=args.timeout)
+        finally:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+        wall = time.monotonic() - t_start
+        if loop.s.run_id is None:
+            raise TwinError(f"the stand-in never published a run (exit status {proc.returncode}); see its lines above")
+        store = loop._connect()
+        try:
+            stem = store.run_to_axis_log(loop.s.run_id, staged / names["log"], "physical")
+            final_stem = Path(args.out) / names["log"]
+            doc = demo_json(loop, store, url=final_url, wall_s=wall, payload_at=payload_at, axis_log=str(final_stem))
+        finally:
+            store.close()  # the store is renamed into place at the end: no connection may stay open
+        say(f"demo: gap diagnosis of the stand-in's axis-4 log, t < {payload_at:g} s (before the payload change)")
+        diag, diag_lines = diagnose_stationary(stem, payload_at, args.seed, name=final_stem)
+        doc["diagnosis"] = diag
+        print()
+        for line in report_lines(doc) + [""] + diag_lines:
+            print(line)
+        if args.json is not None:
+            stage.json("--json", doc)
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-    wall = time.monotonic() - t_start
-    if loop.s.run_id is None:
-        raise TwinError(f"the stand-in never published a run (exit status {proc.returncode}); see its lines above")
-    store = loop._connect()
-    from twin.demo import write_physical_log
-
-    stem = write_physical_log(store, loop.s.run_id, out)
-    doc = demo_json(loop, store, url=url, wall_s=wall, payload_at=payload_at, axis_log=str(stem))
-    say(f"demo: gap diagnosis of the stand-in's axis-4 log, t < {payload_at:g} s (before the payload change)")
-    diag, diag_lines = diagnose_stationary(stem, payload_at, args.seed)
-    doc["diagnosis"] = diag
-    print()
-    for line in report_lines(doc) + [""] + diag_lines:
-        print(line)
-    print(f"\naxis-4 log: {stem}.csv + {stem}.json")
-    if args.json is not None:
-        _write_json(args.json, doc)
-        print(f"results: {args.json}")
+        if monitor is not None:  # it has the staged store open; restarted on the final store after the commit
+            _stop(monitor)
     ok = all(r["available"] or r.get("verdict") in ("rejected_on_twin", "rolled_back")
              for r in doc["table"]["rows"])  # a FOPI the twin or the machine refused is an honest result
-    if monitor is not None:
-        _serve_until_interrupt(monitor)
-    return 0 if ok else 1
+    return ok, monitor
 
 
-def diagnose_stationary(stem: Path, payload_at: float, seed: int) -> tuple[dict, list[str]]:
+def diagnose_stationary(stem: Path, payload_at: float, seed: int, *, name: Path | None = None) -> tuple[dict, list[str]]:
     """Gap diagnosis (:func:`tuning.diagnose.diagnose`) of the stand-in's axis-4 log on the
     stretch before the payload change, t < ``payload_at`` [s]: one plant (the same arm and
     load; the speed-loop gain updates do not change the plant, and the channel is the
     logged current reference through the unchanged current loop). Over the whole log the
     payload change at ``payload_at`` falls between the training part and the held-out part,
     which the diagnosis refuses to blame on an effect (its stationarity check).
+    ``name``: the log's final stem when ``stem`` is a staged copy (recorded as ``log``).
     Returns (the ``gap-diagnosis/1`` dict plus ``stretch_s``, the printed lines).
     """
     import numpy as np
@@ -197,6 +266,8 @@ def diagnose_stationary(stem: Path, payload_at: float, seed: int) -> tuple[dict,
     log = read_axis_log(Path(f"{stem}.csv")).slice_time(None, payload_at)
     d = diagnose(log, None, rng=np.random.default_rng(seed))
     doc = d.to_dict()
+    if name is not None:
+        doc["log"] = f"{name}.csv"
     doc["stretch_s"] = [float(log.t[0]), float(log.t[-1])]
     lines = [f"Gap diagnosis of the stand-in's axis-4 log, stationary stretch t = {log.t[0]:g}-{log.t[-1]:.4g} s "
              f"(before the payload change)"] + format_summary(d, 100).splitlines()[1:]
@@ -414,18 +485,6 @@ def _event_note(kind: str, p: dict) -> str:
     return ""
 
 
-def _write_json(path: Path, doc: dict) -> None:
-    path = Path(path)
-    try:
-        if path.parent and not path.parent.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(doc, indent=1, allow_nan=False))
-        tmp.replace(path)
-    except OSError as exc:
-        raise ParameterError(f"--json {path}: cannot write ({exc}); choose a writable path") from None
-
-
 # ----------------------------------------------------------------------------- monitor
 def _start_monitor(url: str, port: int, say) -> subprocess.Popen:
     """``servotwin monitor --db URL`` as its own process (viewer sits above tuning)."""
@@ -436,6 +495,15 @@ def _start_monitor(url: str, port: int, say) -> subprocess.Popen:
     return start_process(cmd, on_line=lambda line: say(f"monitor: {line}"))
 
 
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
 def _serve_until_interrupt(proc: subprocess.Popen) -> None:
     print("monitor: running on the demo's store; press Ctrl-C to stop", flush=True)
     try:
@@ -444,12 +512,7 @@ def _serve_until_interrupt(proc: subprocess.Popen) -> None:
     except KeyboardInterrupt:
         pass
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        _stop(proc)
 
 
 __all__ = ["FORMAT", "add_arguments", "demo_json", "diagnose_stationary", "report_lines", "run"]

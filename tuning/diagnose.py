@@ -77,10 +77,8 @@ The report follows ``shared/spec/gap-report.md`` (``gap-diagnosis/1``).
 from __future__ import annotations
 
 import functools
-import json
 import math
 import os
-import tempfile
 import textwrap
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -2094,24 +2092,10 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
 
 # --------------------------------------------------------------------------- output
 def write_report(diag: GapDiagnosis, path: str | os.PathLike) -> Path:
-    """Write the ``gap-diagnosis/1`` JSON atomically (temp file in the folder + rename)."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise DataError(f"{folder}: output folder does not exist; create it first")
-    text = json.dumps(diag.to_dict(), indent=2, allow_nan=False)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    """Write the ``gap-diagnosis/1`` JSON atomically (:func:`twin.outputs.write_json_atomic`)."""
+    from twin.outputs import write_json_atomic
+
+    return write_json_atomic(path, diag.to_dict())
 
 
 def _bar(share: float | None, width: int) -> str:

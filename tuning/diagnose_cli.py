@@ -2,13 +2,15 @@
 
 Where the sim-to-real gap of an axis log lies, which unmodelled effect causes it and how
 far it shrinks once added, on held-out data (see :mod:`tuning.diagnose`). Prints a short
-table (80 columns); ``--json`` writes ``gap-diagnosis/1`` atomically; ``--plots`` writes
-PNGs. A log that lacks what a diagnosis needs exits 2 with a message saying what.
+table (80 columns); ``--json`` writes ``gap-diagnosis/1``; ``--plots`` writes PNGs. Both
+outputs are checked before the work and written at the end, both or neither
+(:class:`twin.outputs.OutputPlan`). A log that lacks what a diagnosis needs exits 2 with a message saying what.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,13 +29,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from tuning.diagnose import EFFECT_NAMES, diagnose, format_summary, write_plots, write_report
+    from tuning.diagnose import EFFECT_NAMES, diagnose, format_summary, write_plots
     from twin.axislog import read_axis_log
     from twin.errors import ParameterError
 
-    from twin.jsonio import check_output_folder
+    from twin.outputs import OutputPlan
 
-    check_output_folder(args.json)  # fail before the work, not after it
+    # both outputs are checked before the work and written at the end, both or neither
+    outputs = OutputPlan().file("--json", args.json).folder("--plots", args.plots).check()
     log = read_axis_log(args.log)
     other = read_axis_log(args.validate) if args.validate else None
     effects = EFFECT_NAMES
@@ -44,10 +47,12 @@ def run(args: argparse.Namespace) -> int:
             raise ParameterError(f"--effects: unknown {', '.join(bad)}; valid options: {', '.join(EFFECT_NAMES)}")
     diag = diagnose(log, other, rng=np.random.default_rng(args.seed), candidates=effects, holdout=args.holdout)
     print(format_summary(diag))
+    with outputs.staging() as stage:
+        if args.json:
+            stage.json("--json", diag.to_dict())
+        names = [p.name for p in write_plots(diag, stage.path("--plots"))] if args.plots else []
     if args.json:
-        path = write_report(diag, args.json)
-        print(f"report: {path}")
-    if args.plots:
-        for p in write_plots(diag, args.plots):
-            print(f"plot: {p}")
+        print(f"report: {args.json}")
+    for name in names:
+        print(f"plot: {Path(args.plots) / name}")
     return 0

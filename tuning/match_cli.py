@@ -98,9 +98,9 @@ def run(args: argparse.Namespace) -> int:
     from twin.errors import ParameterError
     from tuning.match import match_log
 
-    from twin.jsonio import check_output_folder
+    from twin.outputs import OutputPlan
 
-    check_output_folder(args.json_out)  # fail before the work, not after it
+    outputs = OutputPlan().file("--json", args.json_out).check()  # fail before the work, not after it
     log = read_axis_log(args.log)
     validate = read_axis_log(args.validate) if args.validate else None
     params = tuple(p.strip() for p in args.params.split(",") if p.strip()) if args.params else None
@@ -115,6 +115,14 @@ def run(args: argparse.Namespace) -> int:
     finally:
         progress.close()
     print(table(result, args.log))
+    with outputs.staging() as stage:  # the JSON is renamed into place only after the store write succeeded
+        if args.json_out:
+            stage.json("--json", result.to_json(args.log))
+        _store(args, log, result)
+    return 0
+
+
+def _store(args, log, result) -> None:
     if args.db:
         from twin.store import Store
 
@@ -124,11 +132,6 @@ def run(args: argparse.Namespace) -> int:
             run_id = store.create_run(Path(args.log).stem, "recorded", dict(log.meta), provenance=str(args.log))
             pid = save_result(store, run_id, result, str(args.log))
         print(f"stored: run {run_id}, parameter set {pid}")
-    if args.json_out:
-        from twin.jsonio import write_json_atomic
-
-        write_json_atomic(Path(args.json_out), result.to_json(args.log))
-    return 0
 
 
 __all__ = ["add_arguments", "run", "table", "coulomb_term"]

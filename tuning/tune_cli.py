@@ -65,15 +65,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 # ----------------------------------------------------------------------------- helpers
 
 from twin.jsonio import clean_json, write_json_atomic  # noqa: E402,F401  (clean_json re-exported)
+from twin.outputs import OutputPlan  # noqa: E402
+
 
 def write_json(path: Path, data: dict) -> None:
-    """Atomic JSON (temp file + rename), inf / NaN as null."""
+    """Atomic JSON (temp file + fsync + rename), inf / NaN as null."""
     write_json_atomic(Path(path), data)
 
 
-def _check_plot_path(path: Path | None) -> None:
-    if path is not None and not (path.parent if str(path.parent) else Path(".")).is_dir():
-        raise ParameterError(f"--plot {path}: folder {path.parent} does not exist; create it first")
+def output_plan(args) -> OutputPlan:
+    """``--json`` and ``--plot``, checked now (before the work); written together at the end."""
+    return OutputPlan().file("--json", args.json).file("--plot", args.plot).check()
 
 
 def _fmt(v: float, spec: str) -> str:
@@ -322,7 +324,7 @@ def plot_table1(path: Path, t1: dict) -> None:
 def _run_table1(args) -> int:
     args.plot = args.plot or Path("table1.png")  # Table 1 always writes its figure and JSON
     args.json = args.json or Path("table1.json")
-    _check_plot_path(args.plot)
+    outputs = output_plan(args)
     total = len(TABLE1_PLANTS) * 3 * args.iterations
     bar = Progress(total, "table1", args.quiet)
     try:
@@ -330,12 +332,11 @@ def _run_table1(args) -> int:
     finally:
         bar.close()
     print(table1_text(t1))
-    if args.plot is not None:
-        plot_table1(args.plot, t1)
-        print(f"figure: {args.plot}")
-    if args.json is not None:
-        write_json(args.json, {k: v for k, v in t1.items() if not k.startswith("_")})
-        print(f"json: {args.json}")
+    with outputs.staging() as stage:
+        plot_table1(stage.path("--plot"), t1)
+        stage.json("--json", {k: v for k, v in t1.items() if not k.startswith("_")})
+    print(f"figure: {args.plot}")
+    print(f"json: {args.json}")
     return 0
 
 
@@ -346,15 +347,13 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError(f"--particles {args.particles} must be >= 1")
     if args.iterations < 1:
         raise ParameterError(f"--iterations {args.iterations} must be >= 1")
-    if args.json is not None and not (args.json.parent if str(args.json.parent) else Path(".")).is_dir():
-        raise ParameterError(f"--json {args.json}: folder {args.json.parent} does not exist; create it first")
     if args.table1:
         return _run_table1(args)
     if args.batch is not None or args.variants is not None or args.logs is not None:
         from tuning.batch import run_cli
 
         return run_cli(args)
-    _check_plot_path(args.plot)
+    outputs = output_plan(args)
     from tuning.pso import METHODS
     from tuning.tune import TuningProblem, evaluate, search_space, tune_controller, verify_on_arm
     from twin.plants import get_plant
@@ -379,13 +378,16 @@ def run(args: argparse.Namespace) -> int:
         bar.close()
     arm = None if args.no_arm else verify_on_arm(res.gains, plant, step_rpm=args.step, duration=args.duration)
     print(result_table(res, arm))
+    with outputs.staging() as stage:  # both files or neither
+        if args.plot is not None:
+            prob = TuningProblem(plant, search_space(res.scope, res.kind), args.step, args.duration, args.dt)
+            _, _, _, resp = evaluate(prob, res.gains)
+            _plot_single(stage.path("--plot"), res, resp)
+        if args.json is not None:
+            stage.json("--json", {"format": "tune/1", **res.as_dict(), "arm_verification": arm, "seed": args.seed,
+                                  "step_rpm": args.step, "duration": args.duration, "dt": args.dt})
     if args.plot is not None:
-        prob = TuningProblem(plant, search_space(res.scope, res.kind), args.step, args.duration, args.dt)
-        _, _, _, resp = evaluate(prob, res.gains)
-        _plot_single(args.plot, res, resp)
         print(f"figure: {args.plot}")
     if args.json is not None:
-        write_json(args.json, {"format": "tune/1", **res.as_dict(), "arm_verification": arm, "seed": args.seed,
-                               "step_rpm": args.step, "duration": args.duration, "dt": args.dt})
         print(f"json: {args.json}")
     return 0

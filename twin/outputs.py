@@ -60,6 +60,7 @@ class Output:
         marker: For a folder: an existing folder is replaced as a whole only when it holds
             this file; None: an existing folder is kept and the new files are added to it.
         what: For a folder with a marker: what such a folder is, for the refusal message.
+        given: The path as the user gave it, for messages (default: ``path``).
     """
 
     option: str
@@ -68,6 +69,7 @@ class Output:
     suffixes: tuple[str, ...] = ()
     marker: str | None = None
     what: str = "folder this command wrote"
+    given: str | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in (FILE, FOLDER):
@@ -81,7 +83,7 @@ class Output:
         return (self.path,)
 
     def fail(self, problem: str, todo: str) -> OutputError:
-        return OutputError(f"{self.option} {self.path}: {problem}; {todo}")
+        return OutputError(f"{self.option} {self.given or self.path}: {problem}; {todo}")
 
 
 def _folder_of(path: Path) -> Path:
@@ -144,7 +146,7 @@ class OutputPlan:
         if path is not None:
             p = Path(path)
             stem = p.with_suffix("") if p.suffix.lower() in (".csv", ".json") else p
-            self._add(Output(option, stem, FILE, (".csv", ".json")))
+            self._add(Output(option, stem, FILE, (".csv", ".json"), given=str(path)))
         return self
 
     def folder(self, option: str, path: str | os.PathLike | None, *, marker: str | None = None,
@@ -284,10 +286,14 @@ class Stage:
         name = getattr(exc, "filename", None)
         for option, staged in {**self._files, **self._folders}.items():
             if name is not None and str(name).startswith(str(staged)):
-                return f"{option} {self.plan.target(option)}"
+                return self._label(option)
         if self._current is not None:
-            return f"{self._current} {self.plan.target(self._current)}"
+            return self._label(self._current)
         return "output"
+
+    def _label(self, option: str) -> str:
+        out = self.plan._outputs[option]
+        return f"{option} {out.given or out.path}"
 
     def _staged_files(self, option: str) -> list[tuple[Path, Path]]:
         out = self.plan._outputs[option]

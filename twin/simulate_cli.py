@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
-from twin.jsonio import write_json_atomic
 from twin.errors import ParameterError
+from twin.outputs import OutputPlan
 
 GAIN_ORDER = {"pi": "kp_i,ki_i,kp_s,ki_s", "fopi": "kp_i,ki_i,lambda_i,kp_s,ki_s,lambda_s"}
 
@@ -74,10 +73,7 @@ def run(args: argparse.Namespace) -> int:
             raise ParameterError(f"--{name} = {getattr(args, name)!r} must be a finite number")
     if not 0.0 < args.band < 1.0:
         raise ParameterError(f"--band = {args.band!r} must be in (0, 1)")
-    if args.json_out is not None and not Path(args.json_out).resolve().parent.is_dir():
-        raise ParameterError(f"--json {args.json_out}: folder does not exist; create it first")
-    if args.log_out is not None and not Path(args.log_out).resolve().parent.is_dir():
-        raise ParameterError(f"--log {args.log_out}: folder does not exist; create it first")
+    outputs = OutputPlan().file("--json", args.json_out).axis_log("--log", args.log_out).check()
     if hasattr(plant, "drive_dt"):                     # the MuJoCo arm plant (twin.arm.ArmPlant)
         from twin.arm import simulate_arm_step
 
@@ -101,17 +97,21 @@ def run(args: argparse.Namespace) -> int:
     ]
     title = f"servotwin simulate: {plant.name}, {gains.kind}, step {args.step:g} rpm, dt {args.dt:g} s"
     print(_table(rows, title))
+    with outputs.staging() as stage:  # both files or neither
+        _write_outputs(stage, args, resp, m, ints, plant, gains, su)
+    return 0
+
+
+def _write_outputs(stage, args, resp, m, ints, plant, gains, su) -> None:
     if args.json_out is not None:
         data = {"overshoot_pct": m.overshoot_pct, "peak_time_s": m.peak_time_s,
                 "rise_time_s": m.rise_time_s, "settling_time_s": m.settling_time_s, **ints,
                 "plant": plant.name, "controller": gains.kind, "gains": gains.as_dict(),
                 "speed_unit": su, "step_rpm": args.step, "dt": args.dt, "duration": args.duration,
                 "band": args.band}
-        write_json_atomic(Path(args.json_out),
-                          {k: (_json_value(v) if isinstance(v, float) else v) for k, v in data.items()})
+        stage.json("--json", {k: (_json_value(v) if isinstance(v, float) else v) for k, v in data.items()})
     if args.log_out is not None:
-        resp.to_axis_log(args.log_out)
-    return 0
+        resp.to_axis_log(stage.path("--log"))
 
 
 __all__ = ["add_arguments", "run", "parse_gains"]

@@ -167,8 +167,9 @@ def load_json(path: str | os.PathLike, formats: Sequence[str | None]) -> dict:
             which has no format field but has ``gains``, ``itae``, ``metrics``, ``history``).
 
     Raises:
-        DataError: Missing or unreadable file, not JSON, or another format (names the
-            accepted formats).
+        DataError: Missing or unreadable file, not JSON, another format (names the
+            accepted formats), or a field of the wrong type, not finite or not one of its
+            valid values (:func:`viewer.report_inputs.validate`: names the field path).
     """
     p = Path(path)
     if not p.is_file():
@@ -191,6 +192,9 @@ def load_json(path: str | os.PathLike, formats: Sequence[str | None]) -> dict:
     if missing:
         raise DataError(f"{p}: a {fmt_ or 'tune'} result needs the field(s) {', '.join(missing)}; "
                         f"the file is incomplete: write it again with the servotwin command")
+    from viewer.report_inputs import validate
+
+    validate(data, fmt_, str(p))  # types, finiteness, enumerations (viewer.report_inputs)
     return data
 
 
