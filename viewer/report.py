@@ -43,14 +43,13 @@ import numpy as np
 from twin.errors import DataError, StoreError
 
 from viewer import figures
+from viewer.report_inputs import REQUIRED, validate
 
 MARKER = ".servotwin-report"
 """File in every report folder; only such a folder is replaced by a new report."""
 
 TUNE_KEYS = ("gains", "itae", "metrics", "history")
-REQUIRED = {None: TUNE_KEYS + ("plant", "controller"), "tune/1": TUNE_KEYS + ("plant", "controller"), "table1/1": ("rows",), "match/1": ("params",),
-            "gap-diagnosis/1": ("baseline", "where", "candidates", "final"), "demo/1": ("table",)}
-"""Top-level fields each input format must have (``None``: a single tune result)."""
+"""Fields of a single tune result (which has no ``format`` field)."""
 PAPER_REF = ("Liu, Gan, Luo, Chen, Gao, \"Digital-Twin-Based Real-Time Optimization for a Fractional "
              "Order Controller for Industrial Robots\", Fractal Fract. 2023, 7, 167")
 KEY_FRAMES = 6
@@ -192,8 +191,6 @@ def load_json(path: str | os.PathLike, formats: Sequence[str | None]) -> dict:
     if missing:
         raise DataError(f"{p}: a {fmt_ or 'tune'} result needs the field(s) {', '.join(missing)}; "
                         f"the file is incomplete: write it again with the servotwin command")
-    from viewer.report_inputs import validate
-
     validate(data, fmt_, str(p))  # types, finiteness, enumerations (viewer.report_inputs)
     return data
 
@@ -744,13 +741,20 @@ def to_html(report: Report) -> str:
     return "\n".join(parts)
 
 
+def out_plan(out: str | os.PathLike):
+    """The report's output, ``--out DIR``, checked now (:class:`twin.outputs.OutputPlan`).
+
+    ``DIR`` must be new or an earlier report folder (holding :data:`MARKER`, replaced as a
+    whole); its parent must exist and take new files.
+    """
+    from twin.outputs import OutputPlan
+
+    return OutputPlan().folder("--out", out, marker=MARKER, what="servotwin report folder").check()
+
+
 def check_out_dir(out: Path) -> None:
-    if out.exists() and not (out.is_dir() and (out / MARKER).is_file()):
-        raise DataError(f"--out {out}: exists and is not a servotwin report folder; choose a new folder "
-                        f"(an earlier report folder, with its {MARKER} file, is replaced)")
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        raise DataError(f"--out {out}: parent folder {parent} does not exist; create it first")
+    """Raise :class:`twin.outputs.OutputError` now if ``out`` cannot take a report."""
+    out_plan(out)
 
 
 def write_pdf(html_path: Path, pdf_path: Path, chromium: str = "/usr/bin/chromium") -> Path:
@@ -774,37 +778,26 @@ def write_report(report: Report, out_dir: str | os.PathLike, *, pdf: bool = Fals
     """Write ``index.html`` (and ``report.pdf``) into ``out_dir``, atomically.
 
     Everything is written into a temporary folder beside ``out_dir``, which is renamed
-    to ``out_dir`` at the end; an earlier report in ``out_dir`` is replaced, any other
-    existing path is refused.
+    to ``out_dir`` at the end (:class:`twin.outputs.OutputPlan`); an earlier report in
+    ``out_dir`` is replaced, any other existing path is refused.
 
     Returns:
         The path of ``index.html``.
 
     Raises:
-        DataError: ``out_dir`` exists and is not a report folder, its parent is missing,
-            or the PDF cannot be printed.
+        OutputError: ``out_dir`` exists and is not a report folder, its parent is missing
+            or cannot be written.
+        DataError: The PDF cannot be printed.
     """
-    out = Path(out_dir)
-    check_out_dir(out)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent if str(out.parent) else "."))
-    try:
-        os.chmod(tmp, 0o755)  # mkdtemp makes it private; a report folder is for sharing
+    plan = out_plan(out_dir)
+    with plan.staging() as stage:
+        tmp = stage.path("--out")
         index = tmp / "index.html"
         index.write_text(to_html(report), encoding="utf-8")
         (tmp / MARKER).write_text(f"{report.source}\n", encoding="utf-8")
         if pdf:
             write_pdf(index, tmp / "report.pdf")
-        old = None
-        if out.exists():
-            old = out.with_name(f".{out.name}.old.{os.getpid()}")
-            os.replace(out, old)
-        os.replace(tmp, out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out / "index.html"
+    return Path(out_dir) / "index.html"
 
 
 def report_images(html_text: str) -> list[bytes]:
@@ -816,4 +809,4 @@ def report_images(html_text: str) -> list[bytes]:
 
 __all__ = ["Report", "Section", "Table", "Image", "Cell", "fmt", "num", "lookup", "load_json", "tune_report",
            "match_report", "diagnose_report", "demo_report", "run_report", "to_html", "write_report", "write_pdf",
-           "report_images", "check_out_dir", "MARKER"]
+           "report_images", "check_out_dir", "out_plan", "MARKER"]

@@ -86,9 +86,9 @@ def run(args: argparse.Namespace) -> int:
         from viewer.render import select_gl_backend
 
         select_gl_backend()  # before anything imports mujoco
-    from viewer.report import check_out_dir, write_report
+    from viewer.report import out_plan, write_report
 
-    check_out_dir(args.out)
+    out_plan(args.out)  # before the work (renders take seconds); written at the end, whole or not at all
     t0 = time.perf_counter()
     report = build(args)
     index = write_report(report, args.out, pdf=args.pdf)

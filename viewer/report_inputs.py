@@ -89,7 +89,7 @@ def _check(v: Any, spec: Any, path: str, problems: list[str]) -> None:
     if isinstance(spec, Num):
         ok = isinstance(v, (int, float)) and not isinstance(v, bool)
         if not ok:
-            problems.append(f"{path}: expected {_want(spec)}, got {_kind(v)}")
+            problems.append(f"{path}: wrong type, expected {_want(spec)}, got {_kind(v)}")
         elif not math.isfinite(v):
             problems.append(f"{path}: {v!r} is not a finite number (the project writes a value it cannot compute "
                             "as null)")
@@ -99,15 +99,15 @@ def _check(v: Any, spec: Any, path: str, problems: list[str]) -> None:
             problems.append(f"{path}: {v!r} is below the valid minimum {spec.lo:g}")
     elif isinstance(spec, Str):
         if not isinstance(v, str):
-            problems.append(f"{path}: expected {_want(spec)}, got {_kind(v)}")
+            problems.append(f"{path}: wrong type, expected {_want(spec)}, got {_kind(v)}")
         elif spec.choices is not None and v not in spec.choices:
             problems.append(f"{path}: {v!r} is not one of {', '.join(spec.choices)}")
     elif isinstance(spec, Bool):
         if not isinstance(v, bool):
-            problems.append(f"{path}: expected true or false, got {_kind(v)}")
+            problems.append(f"{path}: wrong type, expected true or false, got {_kind(v)}")
     elif isinstance(spec, Arr):
         if not isinstance(v, list):
-            problems.append(f"{path}: expected a list, got {_kind(v)}")
+            problems.append(f"{path}: wrong type, expected a list, got {_kind(v)}")
             return
         if spec.size is not None and len(v) != spec.size:
             problems.append(f"{path}: expected a list of {spec.size}, got {len(v)} items")
@@ -116,7 +116,7 @@ def _check(v: Any, spec: Any, path: str, problems: list[str]) -> None:
             _check(item, spec.item, f"{path}.{i}" if path else str(i), problems)
     elif isinstance(spec, Obj):
         if not isinstance(v, dict):
-            problems.append(f"{path or 'the document'}: expected an object, got {_kind(v)}")
+            problems.append(f"{path or 'the document'}: wrong type, expected an object, got {_kind(v)}")
             return
         for name in spec.required:
             if name not in v:
@@ -191,7 +191,7 @@ DIAGNOSE = Obj({
     "rounds": Arr(Obj({"rms_before": NUM0, "on_top_of": Arr(STR),
                        "tried": Arr(Obj({"effect": STR, "reduction": NUM0, "significant": Bool(null=True)}))})),
     "notes": NOTES,
-}, required=("format", "channel", "baseline", "where", "candidates", "selected", "final"))
+}, required=("format", "baseline", "where", "candidates", "final"))
 
 _ARM = Obj({"metrics": Obj({k: NUM0 for k in ("overshoot_pct", "peak_time_s", "settling_time_s", "rise_time_s")},
                            null=True), "note": STR0}, null=True)
@@ -222,11 +222,11 @@ _MATCHED = Obj({"cycle": INT0, "params": Obj(values=NUM0), "ci95": Obj(values=Ar
 DEMO = Obj({
     "format": Str(choices=("demo/1",)),
     "db_url": STR0, "run_id": INT0, "run_name": STR0, "axis_log": STR0, "wall_s": NUM0,
-    "program": Obj(values=NUM0),
+    "program": Obj({k: NUM0 for k in ("step_rpm", "hold_s", "rest_s", "move_s", "cycle_s")}),
     "payload": Obj({"t_change_s": NUM0, "kg_before": NUM0, "kg_after": NUM0, "cycle": INT0}),
     "table": Obj({"rows": Arr(Obj({
         "name": STR, "available": Bool(), "note": STR0,
-        "verdict": Str(null=True, choices=("rejected_on_twin", "rolled_back")),
+        "verdict": Str(null=True, choices=("verified_on_physical", "rejected_on_twin", "rolled_back")),
         "kind": STR0, "cycle": INT0, "overshoot_pct": NUM0, "peak_time_s": NUM0, "peak_time_meaningful": Bool(null=True),
         "settling_time_s": NUM0, "rise_time_s": NUM0, "itae": NUM0, "step": _STEP},
         required=("name", "available")))}, required=("rows",)),
@@ -242,6 +242,9 @@ SPECS = {"match/1": MATCH, "gap-diagnosis/1": DIAGNOSE, "tune/1": TUNE, None: TU
          "demo/1": DEMO}
 """Format -> spec (None: a single tune result without a format field)."""
 
+REQUIRED = {fmt: tuple(k for k in spec.required if k != "format") for fmt, spec in SPECS.items()}
+"""Top-level fields each format must have (checked first, for a short message)."""
+
 MAX_LISTED = 3
 
 
@@ -255,4 +258,4 @@ def validate(data: Any, fmt: str | None, source: str) -> None:
                         "write it again with the servotwin command")
 
 
-__all__ = ["validate", "SPECS", "Num", "Str", "Bool", "Arr", "Obj", "ANY"]
+__all__ = ["validate", "SPECS", "REQUIRED", "Num", "Str", "Bool", "Arr", "Obj", "ANY"]
