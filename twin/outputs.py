@@ -91,14 +91,22 @@ def _folder_of(path: Path) -> Path:
 
 
 def _probe(folder: Path, out: Output) -> None:
-    """Really create and remove a file in ``folder`` (raises OutputError if that fails)."""
+    """Really create and remove a file in ``folder`` (raises OutputError if that fails).
+
+    The folder's access and modification times are put back, so a check leaves no trace.
+    """
     try:
+        st = os.stat(folder)
         fd, tmp = tempfile.mkstemp(prefix=".servotwin-probe-", suffix=".tmp", dir=folder)
         os.close(fd)
         os.unlink(tmp)
     except OSError as exc:
         raise out.fail(f"cannot write in folder {folder} ({exc.strerror or exc})",
                        "choose a folder you can write to") from None
+    try:
+        os.utime(folder, ns=(st.st_atime_ns, st.st_mtime_ns))
+    except OSError:
+        pass
 
 
 def _fsync_file(path: Path) -> None:
@@ -187,6 +195,8 @@ class OutputPlan:
         return self
 
     def _check_file(self, out: Output) -> None:
+        if out.given is not None and Path(out.given).is_dir():
+            raise out.fail("is a folder", "give a file name (e.g. a path inside that folder)")
         for t in out.targets:
             what = "" if t == out.path else f"{t} "
             if t.is_dir():
