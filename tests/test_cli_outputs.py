@@ -258,3 +258,30 @@ def test_demo_rerun_keeps_the_earlier_store(case_dir):
     doc = json.loads((case_dir / "EARLIER" / "demo.json").read_text())
     assert doc["db_url"].endswith("EARLIER/servotwin-demo-2.sqlite")
     assert not [p.name for p in case_dir.rglob("*") if ".tmp" in p.name]
+
+
+def test_a_file_inside_a_new_planned_folder_appears_with_it(tmp_path):
+    """``--json NEW/x.json`` with ``--out NEW``: staged inside the folder's stage, both appear at the end."""
+    from twin.outputs import OutputPlan
+
+    plan = OutputPlan().folder("--out", tmp_path / "NEW").file("--json", tmp_path / "NEW" / "x.json").check()
+    with plan.staging() as stage:
+        (stage.path("--out") / "store.sqlite").write_bytes(b"db")
+        stage.json("--json", {"a": float("inf")})  # inf -> null
+        assert not (tmp_path / "NEW").exists()  # nothing in place before the end
+    assert json.loads((tmp_path / "NEW" / "x.json").read_text()) == {"a": None}
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["NEW", "store.sqlite", "x.json"]
+
+
+def test_a_stray_os_error_is_one_line_and_exit_2(monkeypatch, capsys):
+    """servotwin.cli's last line of defence: an OSError no command turned into a TwinError."""
+    import twin.simulate_cli
+    from servotwin.cli import main
+
+    def boom(args):
+        raise PermissionError(13, "Permission denied", "/somewhere/x.json")
+
+    monkeypatch.setattr(twin.simulate_cli, "run", boom)
+    assert main(SIM) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "/somewhere/x.json" in err[0] and "Permission denied" in err[0]

@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--holdout", type=float, default=0.3,
                         help="held-out fraction of LOG when no --validate is given (default 0.3)")
     parser.add_argument("--json", metavar="OUT.json", default=None, help="write the gap-diagnosis/1 report")
-    parser.add_argument("--plots", metavar="DIR", default=None, help="write PNG plots into DIR")
+    parser.add_argument("--plots", metavar="DIR", default=None, help="write PNG plots into DIR (created if new; its parent must exist)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the PSO stages (default 0)")
     parser.add_argument("--effects", default=None,
                         help="comma-separated subset of effects to try (default: all eight)")

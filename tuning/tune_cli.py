@@ -10,7 +10,10 @@ Modes:
   the paper's numbers; writes the Figure-12-like PNG (default ``table1.png``) and the
   JSON ``{"format": "table1/1", "rows", "paper", ...}`` (default ``table1.json``);
 - ``--batch SPEC.yaml`` or ``--variants payload=0,5,10,20`` / ``--logs FOLDER``: headless
-  batch in worker processes (:mod:`tuning.batch`).
+  batch in worker processes (:mod:`tuning.batch`; ``--json`` only, ``--plot`` is refused).
+
+Every output path is checked before the work and all are written together at the end
+(:class:`twin.outputs.OutputPlan`).
 
 The JSON of a single run: ``{"gains", "itae", "metrics": {"overshoot_pct", "peak_time_s",
 "settling_time_s", "rise_time_s"}, "evaluations", "wall_s", "history", "plant",

@@ -333,10 +333,7 @@ class Stage:
             self._current = option
             if staged.parent == out.path:  # merge into the existing folder
                 for p in sorted(staged.iterdir()):
-                    dst = out.path / p.name
-                    if p.is_dir() and dst.is_dir():
-                        shutil.rmtree(dst)
-                    os.replace(p, dst)
+                    os.replace(p, out.path / p.name)
                 staged.rmdir()
             elif out.path.exists():  # replace a marked folder as a whole
                 old = _folder_of(out.path) / f".{out.path.name}.old-{self.token}"
