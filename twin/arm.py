@@ -273,7 +273,7 @@ class ArmPlant(Plant):
         Returns:
             ``twin.simulate.Response`` (signals per drive sample: speed [rad/s] = the held
             motor speed the drive saw, i_q, i_q_ref, u_q, position [rad] motor side,
-            load_torque [N m] motor side, q4 [rad] link angle).
+            load_torque [N m] motor side, q1..q6 [rad] joint angles, held over each MuJoCo step).
         """
         from twin.fractional import integrator_coefficients
         from twin.simulate import Response
@@ -303,8 +303,9 @@ class ArmPlant(Plant):
             dt = self.drive_dt
             out = np.zeros((T, 4))
             x = np.zeros(1)
-            q0 = float(d.qpos[qadr])
-            q4 = np.empty(n_mj)
+            q_start = d.qpos.copy()
+            q0 = float(q_start[qadr])
+            q_all = np.empty((n_mj, model.nq))
             tl = np.empty(n_mj)
             m44 = arm.mass_matrix()[dof, dof]
             if python_substeps:
@@ -333,7 +334,7 @@ class ArmPlant(Plant):
                 tau = kt_joint * i_mean
                 qfrc[dof] = tau
                 step(model, d)
-                q4[s] = qpos[qadr]
+                q_all[s] = qpos
                 # load torque on joint 4 = drive torque - M_44 qacc_4 (gravity, coupling, friction...)
                 tl[s] = (tau - m44 * qacc[dof]) / (N * eta)
                 if not abs(qvel[dof]) * N < w_bound:
@@ -342,12 +343,14 @@ class ArmPlant(Plant):
         finally:
             model.actuator_gainprm[act], model.actuator_biasprm[act], model.opt.timestep = saved
         t = np.arange(T) * dt
-        q_hold = np.repeat(np.concatenate(([q0], q4[:-1])), nsub)
+        # joint angles held over each MuJoCo step, like the speed the drive saw
+        q_hold = np.repeat(np.vstack((q_start, q_all[:-1])), nsub, axis=0)
+        joints = {f"q{j + 1}": q_hold[:, j].copy() for j in range(model.nq)}
         signals = {"speed_ref": ref[:T].copy(), "speed": out[:, 0].copy(), "i_q": out[:, 1].copy(),
                    "i_q_ref": out[:, 2].copy(), "u_q": out[:, 3].copy(),
-                   "position": N * (q_hold - q0), "load_torque": np.repeat(tl, nsub), "q4": q_hold}
+                   "position": N * (joints[f"q{qadr + 1}"] - q0), "load_torque": np.repeat(tl, nsub), **joints}
         units = {"speed_ref": "rad/s", "speed": "rad/s", "i_q": "A", "i_q_ref": "A", "u_q": "V",
-                 "position": "rad", "load_torque": "N m", "q4": "rad"}
+                 "position": "rad", "load_torque": "N m", **{k: "rad" for k in joints}}
         return Response(t=t, signals=signals, units=units, plant=self, gains=gains, dt=dt,
                         meta={"payload_kg": self.payload_kg, "pose": list(self.pose),
                               "mujoco_dt": self.mujoco_dt, "substeps": nsub})
@@ -424,6 +427,9 @@ def simulate_arm_step(gains: CascadeGains, *, step_rpm: float = 400.0, duration:
 
     Returns:
         ``twin.simulate.Response`` with speed in motor rad/s (``.metrics()`` works).
+
+    Raises:
+        UnstableError: the loop diverged or oscillates without decay (``twin.simulate.check_stable``).
     """
     if not (math.isfinite(step_rpm) and step_rpm != 0 and abs(step_rpm) <= 6000.0):
         raise ParameterError(f"simulate_arm_step step_rpm = {step_rpm!r} must be non-zero within +-6000 rpm")
@@ -433,7 +439,9 @@ def simulate_arm_step(gains: CascadeGains, *, step_rpm: float = 400.0, duration:
     n = int(round(duration / p.drive_dt)) + 1
     nsub = int(round(p.mujoco_dt / p.drive_dt))
     n = -(-n // nsub) * nsub
-    return p.simulate(gains, np.full(n, rpm_to_rad_s(float(step_rpm))))
+    from twin.simulate import check_stable
+
+    return check_stable(p.simulate(gains, np.full(n, rpm_to_rad_s(float(step_rpm)))))
 
 
 __all__ = ["dcmotor_model", "dcmotor_open_loop", "Arm", "ArmPlant", "get_plant", "simulate_arm_step", "joint4_gear_ratio", "joint4_motor",

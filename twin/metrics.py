@@ -12,6 +12,8 @@ y is compared in the direction of r, so negative steps work the same way):
   interpolated [s]. ``math.inf`` when the last sample is still outside the band (did
   not settle within the record). JSON writers turn inf into null.
 - itae / iae / ise: integral of t|e|, |e|, e^2 over t, trapezoid rule.
+- sustained oscillation (:func:`sustained_oscillation`): see its docstring; the
+  reporting path (``twin.simulate``) turns it into ``UnstableError``.
 """
 
 from __future__ import annotations
@@ -109,6 +111,87 @@ def step_metrics(t, y, target: float, band: float = 0.02) -> StepMetrics:
     return StepMetrics(overshoot, float(t[k_peak]), max(0.0, rise), settle)
 
 
+#: Most periods compared by :func:`sustained_oscillation` (the last P against the P before).
+OSCILLATION_PERIODS = 3
+#: Damping ratio below which an oscillation counts as sustained [-]. A linear mode of
+#: damping ratio zeta decays by exp(-2 pi zeta P / sqrt(1 - zeta^2)) over P periods (0.83
+#: over 3 periods at 0.01). A limit cycle (ratio ~1) or a growing oscillation (> 1) is
+#: far from it, a commissioned loop (zeta 0.3-1) is far on the other side; a loop damped
+#: less than 1 % rings for more than 16 periods per e-fold, unusable as a servo.
+OSCILLATION_ZETA = 0.01
+
+
+@dataclass(frozen=True)
+class Oscillation:
+    """A sustained oscillation found by :func:`sustained_oscillation`.
+
+    Args:
+        period_s: Mean period over the last periods [s].
+        amplitude: Largest |y - target| over the last periods [unit of y].
+        ratio: That amplitude / the largest over the periods before [-] (>= the threshold).
+        periods: P, the periods in each of the two windows compared.
+        start_s: Start of the periods judged [s].
+    """
+
+    period_s: float
+    amplitude: float
+    ratio: float
+    start_s: float
+    periods: int
+
+
+def sustained_oscillation(t, y, target: float, band: float = 0.02, *, periods: int = OSCILLATION_PERIODS,
+                          zeta: float = OSCILLATION_ZETA) -> Oscillation | None:
+    """The oscillation about ``target`` that does not die out by the end of the record, if any.
+
+    Excursions are the stretches where y leaves the settling band (|y - r| > band |r|);
+    consecutive ones on the same side are one. An oscillation is excursions alternating
+    above and below the band, two per period. With P = min(``periods``, excursions // 4)
+    >= 1, it is sustained when (1) the last excursion lies within one period of the
+    record's end (not settled) and (2) the largest |y - r| over the last P periods is at
+    least exp(-2 pi zeta P / sqrt(1 - zeta^2)) times that over the P periods before: the
+    envelope decays slower than a linear mode of damping ratio ``zeta`` (see
+    :data:`OSCILLATION_ZETA`). A monotonic approach (slow settling, a current-limited
+    ramp, a reference the voltage limit cannot reach) never alternates, and a damped
+    ringing dies out or decays faster: neither counts. Fewer than two periods in the
+    record cannot be judged (None).
+
+    Args:
+        t: Sample times [s], strictly increasing.
+        y: Response (any unit, same as target).
+        target: Final value of the step (!= 0).
+        band: Settling band as a fraction of |target|: smaller ripple counts as settled.
+        periods: P, the periods compared.
+        zeta: Damping-ratio threshold [-].
+
+    Returns:
+        :class:`Oscillation`, or None when the response is not a sustained oscillation.
+    """
+    t, y = _check_tv(t, y)
+    target = float(target)
+    if target == 0.0 or not math.isfinite(target):
+        raise ParameterError(f"sustained_oscillation target = {target!r} must be finite and non-zero")
+    e = (y - target) * math.copysign(1.0, target)
+    side = np.where(e > band * abs(target), 1, np.where(e < -band * abs(target), -1, 0))
+    out = np.nonzero(side)[0]
+    if out.size == 0:
+        return None
+    starts = out[np.concatenate(([0], np.nonzero(np.diff(side[out]))[0] + 1))]  # first sample of each excursion
+    p = min(int(periods), starts.size // 4)
+    if p < 1:
+        return None
+    n = 2 * p                                       # excursions per window (two per period)
+    a, b = starts[-2 * n], starts[-n]
+    period = 2.0 * (t[starts[-1]] - t[b]) / (n - 1)
+    if t[-1] - t[out[-1]] > period:                 # the last excursion ended a period ago: settled
+        return None
+    before, last = float(np.max(np.abs(e[a:b]))), float(np.max(np.abs(e[b:])))
+    ratio = last / before
+    if ratio < math.exp(-2.0 * math.pi * zeta * p / math.sqrt(1.0 - zeta * zeta)):
+        return None
+    return Oscillation(period_s=float(period), amplitude=last, ratio=ratio, start_s=float(t[b]), periods=p)
+
+
 def itae(t, e) -> float:
     """Integral of t |e(t)| dt (trapezoid) [unit of e * s^2]."""
     t, e = _check_tv(t, e, "e")
@@ -127,4 +210,5 @@ def ise(t, e) -> float:
     return float(np.trapezoid(e * e, t))
 
 
-__all__ = ["StepMetrics", "step_metrics", "itae", "iae", "ise"]
+__all__ = ["StepMetrics", "step_metrics", "Oscillation", "sustained_oscillation", "OSCILLATION_PERIODS",
+           "OSCILLATION_ZETA", "itae", "iae", "ise"]

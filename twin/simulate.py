@@ -16,7 +16,7 @@ import numpy as np
 
 from twin.errors import ParameterError, UnstableError
 from twin.kernel import closed_loop_record
-from twin.metrics import StepMetrics, iae, ise, itae, step_metrics
+from twin.metrics import StepMetrics, iae, ise, itae, step_metrics, sustained_oscillation
 from twin.params import CascadeGains
 from twin.plants import Plant, get_plant
 from twin.units import rpm_to_rad_s
@@ -68,6 +68,9 @@ class Response:
             stem: ``NAME`` / ``NAME.csv`` / ``NAME.json``; the folder must exist.
             **meta: Extra / overriding metadata fields (e.g. ``notes``, ``axis``).
 
+        Metadata: ``axis`` and ``gear_ratio`` (see :func:`_axis_of`), the controller, the
+        motor; the arm plant also writes its joint angles ``q1..q6``.
+
         Returns:
             The stem written.
         """
@@ -81,6 +84,7 @@ class Response:
             "i_q": s["i_q"],
             "i_q_ref": s["i_q_ref"],
             "u_q": s["u_q"],
+            **{f"q{j}": s[f"q{j}"] for j in range(1, 7) if f"q{j}" in s},   # the arm's joint angles
         }
         g = self.gains
         k = p.speed_scale  # A per (speed unit) -> A per rad/s
@@ -89,7 +93,7 @@ class Response:
                "current": {"kp": g.current.kp, "ki": g.current.ki, "lambda": g.current.lam}}
         if math.isfinite(p.i_max):
             ctl["i_max"] = p.i_max
-        info = {"joint_type": "revolute", "side": "motor", "controller": ctl,
+        info = {"joint_type": "revolute", "side": "motor", **_axis_of(p), "controller": ctl,
                 "source": f"servotwin simulate: plant {p.name}, {g.kind} gains {g.to_list()}"}
         if p.motor is not None:
             m = p.motor
@@ -97,6 +101,22 @@ class Response:
                              "R_nominal": m.R, "L_nominal": m.L}
         info.update(meta)
         return write_axis_log(self.t, stem, info, columns=cols)
+
+
+def _axis_of(plant: Plant) -> dict:
+    """``axis`` and ``gear_ratio`` of a simulated plant's log (readers need the ratio for motor-side ``pos``).
+
+    The arm plant and ``er20c-axis4`` are axis 4 of the arm through its reducer (the
+    ratio of ``models/er20c/params.toml``); any other plant is a motor with no reducer in
+    its model, so the motor shaft is the axis (ratio 1).
+    """
+    if hasattr(plant, "gear_ratio"):                   # twin.arm.ArmPlant
+        return {"axis": 4, "gear_ratio": float(plant.gear_ratio)}
+    if plant.name == "er20c-axis4":
+        from twin.arm import joint4_gear_ratio
+
+        return {"axis": 4, "gear_ratio": joint4_gear_ratio()}
+    return {"gear_ratio": 1.0}
 
 
 def simulate(plant: Plant | str, gains: CascadeGains, *, step_rpm: float = 400.0,
@@ -158,7 +178,42 @@ def simulate(plant: Plant | str, gains: CascadeGains, *, step_rpm: float = 400.0
                "u_q": out.u_q[0], "position": pos, "load_torque": tl}
     units = {"speed_ref": su, "speed": su, "i_q_ref": "A", "i_q": "A", "u_q": "V",
              "position": "rad", "load_torque": "A (equivalent)" if su == "rpm" else "N m"}
-    return Response(t=t, signals=signals, units=units, plant=plant, gains=gains, dt=float(dt))
+    return check_stable(Response(t=t, signals=signals, units=units, plant=plant, gains=gains, dt=float(dt)))
 
 
-__all__ = ["Response", "simulate", "SIGNALS"]
+def check_stable(resp: Response) -> Response:
+    """``resp`` itself, or UnstableError when its speed oscillates without decay to the end.
+
+    The loop's divergence bound (the kernel's, the arm's) catches a growing response only
+    while nothing limits it; at a current or voltage limit an unstable loop settles into a
+    limit cycle instead. This reports that case with the same error, by one rule on the
+    speed (:func:`twin.metrics.sustained_oscillation`: excursions out of the 2 % band,
+    alternating, not decaying over the last periods), and names a limit that held for at
+    least half of those periods. Cheap (one pass over the samples); not used by tuning's
+    batched cost.
+
+    Raises:
+        UnstableError: a sustained oscillation / limit cycle of the speed.
+    """
+    osc = sustained_oscillation(resp.t, resp.signals["speed"], resp.target)
+    if osc is None:
+        return resp
+    p, s, g = resp.plant, resp.signals, resp.gains
+    last = resp.t >= osc.start_s
+    limits = []
+    for name, limit, unit in (("u_q", p.u_max, "V"), ("i_q_ref", p.i_max, "A")):
+        if math.isfinite(limit):
+            held = float(np.mean(np.abs(s[name][last]) >= (1.0 - 1e-9) * limit))
+            if held >= 0.5:
+                limits.append(f"{name} at its limit +-{limit:.4g} {unit} {100 * held:.0f} % of the time")
+    what = "a limit cycle" if limits else "a growing oscillation" if osc.ratio > 1.0 else "a sustained oscillation"
+    w, su = s["speed"][last], p.speed_unit
+    raise UnstableError(
+        f"the {g.kind} loop on plant {p.name!r} is unstable with gains {g.to_list()}: {what} of the speed "
+        f"({float(np.min(w)):.4g} to {float(np.max(w)):.4g} {su} about {resp.target:.4g} {su}, period "
+        f"{1e3 * osc.period_s:.3g} ms, not decaying over {2 * osc.periods} periods"
+        + (f"; {', '.join(limits)}" if limits else "")
+        + "); try smaller gains (start with the speed-loop kp and ki)")
+
+
+__all__ = ["Response", "simulate", "check_stable", "SIGNALS"]
