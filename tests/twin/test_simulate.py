@@ -127,3 +127,129 @@ def test_cli_bad_input_exit_2_and_no_file(argv, tmp_path, capsys):
     assert code == 2
     assert "error" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []                # nothing written, not even a partial file
+
+
+# ------------------------------------------------------------------------------- instability
+from twin.metrics import OSCILLATION_ZETA, sustained_oscillation  # noqa: E402
+
+HUGE = [1e9, 1e9, 1e9, 1e9]
+# The tuned Table-1 gains (servotwin tune --table1 --seed 0, docs/table1.md; per-rpm speed gains)
+TABLE1 = {
+    "init-IOPI": ("pi", [10.0, 1500.0, 0.00855976, 0.0844268]),
+    "opt-IOPI": ("pi", [10.9575, 1744.01, 0.0111276, 0.109755]),
+    "opt-FOPI": ("fopi", [9.2032, 1741.92, 0.662361, 0.0111277, 0.109755, 0.500001]),
+}
+# Commissioning / tuned SI gains used across the project on axis 4 (stand-in INIT_GAINS,
+# test_arm, test_tune, the issue's example)
+AXIS4_GAINS = [[7.0, 1800.0, 0.015, 0.6], [3.5, 900.0, 0.04, 1.0], [10.0, 3000.0, 0.05, 2.0], [2.5, 650.0, 0.08, 2.0]]
+
+
+def _damped(zeta: float, periods: float = 20.0, amp: float = 0.3):
+    """A step's tail ringing at 50 Hz with damping ratio ``zeta`` about target 1."""
+    w = 2 * math.pi * 50.0
+    t = np.arange(0.0, periods / 50.0, 1e-4)
+    return t, 1.0 + amp * np.exp(-zeta * w * t) * np.sin(w * math.sqrt(1 - zeta**2) * t)
+
+
+def test_sustained_oscillation_rule_on_synthetic_signals():
+    t, y = _damped(0.0)
+    osc = sustained_oscillation(t, y, 1.0)
+    assert osc is not None and osc.periods == 3
+    assert osc.period_s == pytest.approx(0.02, rel=0.02)   # 50 Hz; 2 % = the band's effect on the crossings
+    assert osc.ratio == pytest.approx(1.0, abs=1e-3)       # constant amplitude: sampled sine peaks within 0.1 %
+    assert sustained_oscillation(*_damped(-0.01), 1.0).ratio > 1.0          # growing
+    assert sustained_oscillation(*_damped(0.5 * OSCILLATION_ZETA), 1.0) is not None
+    # on the other side of the threshold (2 x zeta decays 17 % faster per window than the threshold)
+    assert sustained_oscillation(*_damped(2 * OSCILLATION_ZETA), 1.0) is None
+    assert sustained_oscillation(*_damped(0.1), 1.0) is None                 # dies out inside the record
+    assert sustained_oscillation(*_damped(0.0, amp=0.015), 1.0) is None     # ripple inside the 2 % band
+    assert sustained_oscillation(t, 1.0 - np.exp(-t / 0.3), 1.0) is None    # slow monotonic approach
+    assert sustained_oscillation(*_damped(0.0, periods=1.5), 1.0) is None    # < 2 periods: cannot judge
+    assert sustained_oscillation(t, -y, -1.0) is not None                   # a negative step the same way
+
+
+@pytest.mark.parametrize("plant", ["er20c-axis4", "arm"])
+def test_limit_cycle_at_the_limits_is_unstable(plant, tmp_path, capsys):
+    # 1e9 gains on plants with current / voltage limits: no divergence, a limit cycle
+    # (measured: speed 23-56 rad/s about 41.9 on er20c-axis4, u_q at +-179 V)
+    code = main(["simulate", "--plant", plant, "--controller", "pi", "--gains", "1e9,1e9,1e9,1e9",
+                 "--json", str(tmp_path / "m.json"), "--log", str(tmp_path / "r.csv")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert "unstable" in err and "limit cycle" in err and "u_q at its limit" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_paper_huge_gains_still_diverge():
+    with pytest.raises(UnstableError, match="diverged"):
+        simulate("paper", CascadeGains.from_list(HUGE, "pi"))
+
+
+@pytest.mark.parametrize("plant", ["paper", "paper-matched"])
+@pytest.mark.parametrize("row", sorted(TABLE1))
+def test_table1_gains_are_not_flagged(plant, row):
+    kind, g = TABLE1[row]
+    m = simulate(plant, CascadeGains.from_list(g, kind)).metrics()
+    assert math.isfinite(m.settling_time_s)           # they settle (docs/table1.md: 0.11-0.35 s)
+
+
+@pytest.mark.parametrize("gains", AXIS4_GAINS)
+def test_axis4_commissioning_gains_are_not_flagged(gains):
+    g = CascadeGains.from_list(gains, "pi")
+    assert math.isfinite(simulate("er20c-axis4", g).metrics().settling_time_s)
+
+
+@pytest.mark.parametrize("gains", [AXIS4_GAINS[0], AXIS4_GAINS[3]])
+def test_arm_commissioning_gains_are_not_flagged(gains):
+    from twin.arm import simulate_arm_step
+
+    assert math.isfinite(simulate_arm_step(CascadeGains.from_list(gains, "pi"), duration=0.3).metrics().settling_time_s)
+
+
+def test_slow_and_limited_responses_are_not_flagged():
+    # slow: paper, weak speed loop, 65 % overshoot, not settled within 1 s (a slow, damped swing)
+    r = simulate("paper", CascadeGains.from_list([10.0, 1500.0, 0.001, 0.1], "pi"), duration=1.0)
+    assert math.isinf(r.metrics().settling_time_s)
+    # a 6000 rpm step beyond what the 179 V limit reaches (back-EMF): stuck at 463 rad/s, limits held
+    r = simulate("er20c-axis4", CascadeGains.from_list(AXIS4_GAINS[2], "pi"), step_rpm=6000.0)
+    assert np.all(np.abs(r.signals["u_q"][-1000:]) >= 178.9) and r.signals["speed"][-1] < 0.75 * r.target
+
+
+def _min_zeta_and_freq(gains):
+    """Least damping ratio of the oscillatory closed-loop poles (continuous, python-control) and its frequency [Hz]."""
+    kp_i, ki_i, kp_s, ki_s = gains
+    s = control.tf("s")
+    inner = control.feedback((kp_i + ki_i / s) * 250 / (s + 150), 1)
+    p = control.poles(control.feedback((kp_s + ki_s / s) * inner * 2563.72 / (s + 2.06), 1))
+    p = p[np.abs(p.imag) > 1e-6]
+    if p.size == 0:
+        return math.inf, 0.0
+    k = int(np.argmin(-p.real / np.abs(p)))
+    return float(-p[k].real / abs(p[k])), float(abs(p[k].imag) / (2 * math.pi))
+
+
+def test_instability_agrees_with_the_closed_loop_poles():
+    """Independent check on the linear paper plant: unstable poles <=> UnstableError.
+
+    Random gains over four decades; python-control's continuous closed loop gives the
+    truth. Unstable (zeta < 0) with at least 3 periods in the 0.5 s record must raise;
+    zeta > 0.02 must not (between 0 and 0.02 the 10 kHz discretization and the 1 %
+    threshold decide; measured 0 disagreements in 300 draws).
+    """
+    rng = np.random.default_rng(1)
+    checked = {"unstable": 0, "stable": 0}
+    for _ in range(120):
+        g = [10 ** rng.uniform(-1, 1.5), 10 ** rng.uniform(1, 4), 10 ** rng.uniform(-3.5, -1), 10 ** rng.uniform(-2, 1.7)]
+        zeta, f = _min_zeta_and_freq(g)
+        try:
+            simulate("paper", CascadeGains.from_list(g, "pi"))
+            flagged = False
+        except UnstableError:
+            flagged = True
+        if zeta < 0 and f * 0.5 >= 3:
+            assert flagged, (g, zeta, f)
+            checked["unstable"] += 1
+        elif zeta > 0.02:
+            assert not flagged, (g, zeta, f)
+            checked["stable"] += 1
+    assert min(checked.values()) >= 20                     # both sides really exercised
