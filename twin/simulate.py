@@ -99,6 +99,11 @@ class Response:
             m = p.motor
             info["motor"] = {"kt": m.Kt, "ke": m.Ke, "pole_pairs": int(m.pole_pairs),
                              "R_nominal": m.R, "L_nominal": m.L}
+        else:  # a coefficient plant: torque in equivalent amperes (Kt = 1, twin.plants), R = a_e / b_e, L = 1 / b_e
+            info["motor"] = {"kt": 1.0, "R_nominal": p.a_e / p.b_e, "L_nominal": 1.0 / p.b_e}
+            info["notes"] = (f"coefficient plant {p.name!r}: only Kt/J is identified, so torque is in equivalent "
+                             "amperes (motor.kt = 1 by convention) and there is no back-EMF; match it with --plant "
+                             f"{p.name}")
         info.update(meta)
         return write_axis_log(self.t, stem, info, columns=cols)
 
