@@ -253,3 +253,32 @@ def test_instability_agrees_with_the_closed_loop_poles():
             assert not flagged, (g, zeta, f)
             checked["stable"] += 1
     assert min(checked.values()) >= 20                     # both sides really exercised
+
+
+# ------------------------------------------------------------------------------- log metadata per plant
+def test_arm_log_has_gear_ratio_and_joint_angles_and_replays(tmp_path):
+    """The issue's case: simulate --plant arm --log, then the monitor's replay loader."""
+    from twin.arm import joint4_gear_ratio
+    from viewer.monitor import COL, MonitorConfig, build_monitor
+
+    csv = tmp_path / "run.csv"
+    assert main(["simulate", "--plant", "arm", "--controller", "pi", "--gains", "2.5,650,0.08,2.0",
+                 "--duration", "0.1", "--log", str(csv)]) == 0
+    log = read_axis_log(csv)
+    n = joint4_gear_ratio()
+    assert log.meta["gear_ratio"] == n and log.meta["axis"] == 4
+    q = np.column_stack([log.columns[f"q{j}"] for j in range(1, 7)])
+    # motor position = N (q4 - q4(0)); same arithmetic in the writer, rounding of the subtraction only
+    np.testing.assert_allclose(log.pos, n * (q[:, 3] - q[0, 3]), rtol=0, atol=1e-12 * n)
+    # the other joints are held by their servos at the pose: they move by far less than a degree
+    assert np.max(np.abs(q[:, [0, 1, 2, 4, 5]] - q[0, [0, 1, 2, 4, 5]])) < np.radians(1.0)
+    rows = build_monitor(MonitorConfig(port=0), replay=str(csv)).recording.rows
+    np.testing.assert_array_equal(rows[:, COL["q1"]:COL["q1"] + 6], q)   # shown as written
+
+
+@pytest.mark.parametrize("plant, gear", [("er20c-axis4", 80.0), ("paper", 1.0)])
+def test_plant_logs_declare_their_axis(plant, gear, tmp_path):
+    g = CascadeGains.from_list([7.0, 1800.0, 0.015, 0.6] if plant == "er20c-axis4" else [10.0, 1500.0, 0.00856, 0.0844], "pi")
+    log = read_axis_log(simulate(plant, g, duration=0.05).to_axis_log(tmp_path / "s"))
+    assert log.meta["gear_ratio"] == gear and log.meta["side"] == "motor"   # params.toml: joint_4 80:1
+    assert log.meta["motor"]["kt"] == (0.58 if plant == "er20c-axis4" else 1.0)
