@@ -3,7 +3,9 @@
 ``simulate`` runs the batched kernel (:mod:`twin.kernel`) with n = 1 and stride 1, so
 this reference path and tuning see exactly the same numbers. The response holds the
 signals in the plant's own units (speed in rpm for the paper plants, rad/s otherwise);
-:meth:`Response.to_axis_log` writes SI (axis-log/1).
+:meth:`Response.to_axis_log` writes SI (axis-log/1). An unstable loop raises
+``UnstableError``: beyond the kernel's divergence bound, or (:func:`check_stable`) as a
+sustained oscillation / limit cycle at a current or voltage limit.
 """
 
 from __future__ import annotations
