@@ -169,13 +169,31 @@ def test_report_reads_via_the_store(name, written, request, tmp_path, capsys):
     code, out, err = run_cli(["report", run_id, "--db", url, "--out", tmp_path / "rep", "--no-render"], capsys)
     assert_ok_or_expected((name, "report"), code, err)
     assert (tmp_path / "rep" / "index.html").is_file()
+    # the renders (skipped here: no GL needed for the matrix) pose the arm from these angles
+    from viewer.render import joint_angles_from_columns
+
+    log = read_axis_log(_log(name, written, request))
+    q = joint_angles_from_columns(log.columns, log.meta, log.t.size, home=np.zeros(6))
+    if log.meta.get("joint_type") == "revolute":
+        assert q is not None and np.all(np.isfinite(q))
+    else:
+        assert q is None                                    # a prismatic axis (EMPS): the arm stays at home
 
 
 # ----------------------------------------------------------------------------- store runs -> readers
-def test_standin_store_run_reads_in_report_and_monitor(written, tmp_path, capsys):
+@pytest.mark.parametrize("source", ["standin", pytest.param("demo", marks=pytest.mark.slow)])
+def test_store_runs_read_in_report_and_monitor(source, written, request, tmp_path, capsys):
+    """``report RUN_ID --db`` and ``monitor --replay RUN_ID --db`` on the runs the stand-in / demo stored."""
+    from twin.store import Store
     from viewer.monitor import COL, MonitorConfig, build_monitor
 
-    url, run_id = written["standin_url"], written["standin_run"]
+    if source == "demo":
+        url = f"sqlite:///{request.getfixturevalue('demo')['db']}"
+        store = Store(url)
+        run_id = int(store.runs()[0]["id"])
+        store.close()
+    else:
+        url, run_id = written["standin_url"], written["standin_run"]
     code, _, err = run_cli(["report", run_id, "--db", url, "--out", tmp_path / "rep", "--no-render"], capsys)
     assert code == 0, err
     monitor = build_monitor(MonitorConfig(port=0), replay=str(run_id), db=url)
