@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-from twin.errors import DataError, LogFormatError, ParameterError, StoreError
+from twin.errors import DataError, LogFormatError, ParameterError, StoreError, UnstableError
 from twin.jsonio import clean_json
 from twin.kernel import closed_loop_batch, closed_loop_record
 from twin.params import CascadeGains, MotorParams
@@ -604,7 +604,11 @@ class TwinLoop:
             if s.stage >= len(c.stages):
                 s.stage_scope = s.stage_pi = None
         cur_problem = TuningProblem(plant, search_space(scope, kind), prog.step_rpm, prog.hold_s, DRIVE_DT)
-        itae_cur = evaluate(cur_problem, running)[0]
+        try:
+            itae_cur = evaluate(cur_problem, running)[0]
+        except UnstableError as exc:  # the running gains limit-cycle on the twin: any stable candidate is better
+            itae_cur = math.inf
+            self.log(f"twin: the running gains are unstable on the twin ({exc})")
         pi_seed = None if res.seed is None else {"gains": gains_to_json(res.seed.gains), "itae": res.seed.itae}
         self.tunes.append({"cycle": cycle, "kind": kind, **res.as_dict(), "itae_running": itae_cur,
                            "scope": scope.to_dict(), "region": region})
