@@ -61,13 +61,17 @@ class Store:
         url: SQLAlchemy URL or a file path (then SQLite). Default ``sqlite:///servotwin.sqlite``.
         prefix: Table-name prefix (lets several stores share one database).
         connect_timeout: Seconds to wait for a server database [s].
+        create: Create the SQLite file and the tables when they are missing (a writer).
+            False (every command that only reads a store): the store must exist (the
+            SQLite file, this prefix's tables); nothing is created.
 
     Raises:
-        StoreError: the database cannot be reached or opened (names the URL, says what to do).
+        StoreError: the database cannot be reached or opened, or (``create=False``) holds
+            no store (names the URL, says what to do).
     """
 
     def __init__(self, url: str | os.PathLike = "sqlite:///servotwin.sqlite", *, prefix: str = "",
-                 connect_timeout: float = 5.0):
+                 connect_timeout: float = 5.0, create: bool = True):
         text = str(url)
         if "://" not in text:
             text = f"sqlite:///{Path(text)}"
@@ -76,10 +80,15 @@ class Store:
         self.prefix = prefix
         try:
             parsed = sa.engine.make_url(text)
-        except SQLAlchemyError as exc:
+        except (SQLAlchemyError, ValueError) as exc:  # ValueError: e.g. a port that is not a number
             raise StoreError(f"store URL {text!r} is not valid ({exc}); use {_URL_HELP}") from None
         self.url = parsed.render_as_string(hide_password=True)
         self.backend = parsed.get_backend_name()
+        if not create and self.backend == "sqlite":
+            name = parsed.database or ""
+            if name in ("", ":memory:") or not Path(name).is_file():
+                raise StoreError(f"store {url}: no such SQLite file {name or '(none named)'}; "
+                                 "give the store the data were written to")
         kwargs: dict[str, Any] = {}
         if self.backend == "sqlite":
             kwargs["connect_args"] = {"timeout": 30.0}
@@ -97,10 +106,19 @@ class Store:
             raise StoreError(f"cannot use the store at {self.url} ({exc}); install the driver or fix the URL "
                              f"({_URL_HELP})") from None
         if self.backend == "sqlite":
-            event.listen(self.engine, "connect", _sqlite_pragmas)
+            # A reader does not switch the journal mode: that writes to the file (a store is WAL since its creation).
+            event.listen(self.engine, "connect", _sqlite_pragmas if create else _sqlite_session_pragmas)
         self._define_tables()
         with self._guard("open"):
-            self.meta.create_all(self.engine)
+            if create:
+                self.meta.create_all(self.engine)
+            else:
+                inspector = sa.inspect(self.engine)
+                missing = [t.name for t in self.meta.sorted_tables if not inspector.has_table(t.name)]
+        if not create and missing:
+            self.engine.dispose()
+            raise StoreError(f"store {self.url} holds no servotwin store (no table {', '.join(missing)}); "
+                             "give the store the data were written to")
 
     # -- schema -------------------------------------------------------------------------
     def _define_tables(self) -> None:
@@ -384,6 +402,13 @@ class Store:
 def _sqlite_pragmas(dbapi_conn, _record) -> None:
     cur = dbapi_conn.cursor()
     cur.execute("PRAGMA journal_mode=WAL")
+    cur.close()
+    _sqlite_session_pragmas(dbapi_conn, _record)
+
+
+def _sqlite_session_pragmas(dbapi_conn, _record) -> None:
+    """The per-connection settings (they write nothing to the file)."""
+    cur = dbapi_conn.cursor()
     cur.execute("PRAGMA synchronous=NORMAL")
     cur.execute("PRAGMA foreign_keys=ON")
     cur.close()

@@ -587,12 +587,14 @@ def _store_run_frames(url: str | None, run_id, *, render: bool, frames: int) -> 
     """Key frames (with the twin's ghost) of a run in the store at ``url``, when it is there."""
     if not url or run_id is None:
         return []
-    path = Path(url.removeprefix("sqlite:///")) if url.startswith("sqlite:///") else None
-    if path is not None and not path.is_file():
-        return [Section("Key frames", (f"The demo's store {url} is gone; no renders.",))]
+    from twin.errors import StoreError
     from twin.store import Store
 
-    with Store(url) as store:
+    try:
+        store = Store(url, create=False)
+    except StoreError as exc:
+        return [Section("Key frames", (f"The demo's store cannot be read ({exc}); no renders.",))]
+    with store:
         rep = run_report(store, run_id, render=render, frames=frames)
     return [sec for sec in rep.sections if sec.title.startswith(("Samples", "Key frames"))]
 

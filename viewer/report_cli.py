@@ -38,14 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _open_store(url: str):
-    from twin.errors import StoreError
     from twin.store import Store
 
-    if "://" not in url or url.startswith("sqlite:///"):
-        path = Path(url.removeprefix("sqlite:///")) if "://" in url else Path(url)
-        if not path.is_file():
-            raise StoreError(f"--db {url}: no such SQLite file {path}; give the store the run was written to")
-    return Store(url)
+    return Store(url, create=False)  # a reader: never creates a store
 
 
 def build(args: argparse.Namespace):

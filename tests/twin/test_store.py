@@ -241,3 +241,40 @@ def test_events_filter_by_kind_and_after_id(tmp_path):
         assert [e["payload"]["i"] for e in st.events(rid, kinds=("a",))] == [0, 2]
         assert [e["id"] for e in st.events(rid, after_id=ids[1])] == ids[2:]
         assert [e["kind"] for e in st.events(rid, after_id=ids[0], kinds=("a", "c"))] == ["a", "c"]
+
+
+# A command that only reads a store opens it with create=False: a missing or unusable
+# store is one StoreError and nothing appears on disk.
+READER_URLS = [
+    pytest.param("sqlite:///{tmp}/NEW.sqlite", id="missing-sqlite-url"),
+    pytest.param("{tmp}/NEW.sqlite", id="missing-sqlite-path"),
+    pytest.param("::::", id="colons"),
+    pytest.param("sqlite://", id="in-memory"),
+    pytest.param("postgresql://h:abc/x", id="bad-port"),
+    pytest.param("postgresql+psycopg://root@127.0.0.1:1/x", id="dead-server"),
+]
+
+
+@pytest.mark.parametrize("url", READER_URLS)
+def test_reader_never_creates_a_store(url, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # "::::" is a relative file name
+    with pytest.raises(StoreError) as info:
+        Store(url.format(tmp=tmp_path), create=False, connect_timeout=2)
+    assert "\n" not in str(info.value)
+    assert list(tmp_path.iterdir()) == []  # no file, no -wal / -shm
+
+
+def test_reader_opens_an_existing_store_and_changes_no_file(tmp_path):
+    path = tmp_path / "s.sqlite"
+    with Store(path) as writer:
+        run = writer.create_run("a", "recorded")
+    empty = tmp_path / "empty.sqlite"
+    empty.write_bytes(b"")  # SQLite reads a 0-byte file as an empty database
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    with Store(path, create=False) as reader:
+        assert [r["id"] for r in reader.runs()] == [run]
+    with pytest.raises(StoreError, match="holds no servotwin store"):
+        Store(empty, create=False)
+    with pytest.raises(StoreError, match="holds no servotwin store"):
+        Store(path, prefix="other_", create=False)  # the tables of another prefix are absent
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # no byte changed, nothing added
