@@ -30,7 +30,10 @@ cheaper a 3D frame, the more often the plots can be drawn. ``draw_costs`` times 
 WebGL draw call of a frame (a 1-pixel readPixels before and after forces SwiftShader to
 finish it): the arm meshes' triangles, not pixels, were most of a frame.
 
-Rows: the monitor with its defaults; the monitor as this benchmark found it before the
+Rows: the monitor in its low-resolution mode for software WebGL (``--pixel-ratio``,
+default :data:`viewer.monitor.LOW_PIXEL_RATIO`; every other option its default); the
+monitor with all defaults (the browser's own resolution, as a person gets it without
+``--pixel-ratio``); the monitor as this benchmark found it before the
 display meshes (pixel ratio 0.35, full meshes, poses at 20 Hz through ViserUrdf's
 update_cfg sent right after the plots, and a render thread that slept a full period after
 each frame's work: ``BEFORE``); and with both arms hidden (no 3D frames).
@@ -292,25 +295,28 @@ def render_cost_ms(repeats: int = 200) -> float:
 
 
 def main() -> None:
-    from viewer.monitor import MonitorConfig
+    from viewer.monitor import LOW_PIXEL_RATIO, MonitorConfig
 
     defaults = MonitorConfig()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--rate", type=float, default=defaults.rate_hz, help="monitor rate_hz (plots)")
     parser.add_argument("--scene-rate", type=float, default=defaults.scene_rate_hz, help="monitor scene_rate_hz (arm poses)")
-    parser.add_argument("--pixel-ratio", type=float, default=defaults.pixel_ratio, help="monitor pixel_ratio (3D view)")
+    parser.add_argument("--pixel-ratio", type=float, default=LOW_PIXEL_RATIO,
+                        help=f"monitor pixel_ratio (3D view) of the first row (default {LOW_PIXEL_RATIO:g}, the "
+                             "low-resolution mode; 0: the browser's own)")
     parser.add_argument("--mesh-tolerance", type=float, default=1000.0 * defaults.mesh_tolerance_m,
                         help="monitor mesh_tolerance_m [mm] (0: full meshes)")
     parser.add_argument("--no-draw-costs", action="store_true", help="skip the per-draw-call timing of a 3D frame")
     args = parser.parse_args()
-    config = {"scene_rate_hz": args.scene_rate, "pixel_ratio": args.pixel_ratio,
+    config = {"scene_rate_hz": args.scene_rate, "pixel_ratio": args.pixel_ratio or None,
               "mesh_tolerance_m": args.mesh_tolerance / 1000.0 or None}  # fmt: skip
     print(f"load average before: {os.getloadavg()[0]:.2f} (2 cores shared; figures are noisy)")
     print(f"server-side frame cost (poses + plots, no browser): {render_cost_ms():.2f} ms")
     with browser.chromium() as context:
         base = run_baseline(context, args.seconds, args.rate)
         mon, server_hz = run_monitor(context, args.seconds, args.rate, **config)
+        default, _ = run_monitor(context, args.seconds, defaults.rate_hz)
         before, before_server_hz = run_monitor(context, args.seconds, args.rate, render_loop=period_after_work_loop, **BEFORE)
         hidden, _ = run_monitor(context, args.seconds, args.rate, hide_arms=True, **config)
         costs = None if args.no_draw_costs else (draw_costs(context, **config), draw_costs(context, **BEFORE))
@@ -318,7 +324,8 @@ def main() -> None:
           f" {'3D fr/s':>7s} {'drawn':>6s} {'rAF [ms]':>8s} {'long [%]':>8s}")  # fmt: skip
     tol = f"{args.mesh_tolerance:g} mm meshes" if config["mesh_tolerance_m"] else "full meshes"
     rows = (("baseline (bare viser uPlot)", base),
-            (f"monitor (dpr {args.pixel_ratio:g}, {tol}, poses {args.scene_rate:g} Hz)", mon),
+            (f"monitor (dpr {args.pixel_ratio or 'own'}, {tol}, poses {args.scene_rate:g} Hz)", mon),
+            ("monitor, all defaults (the browser's own dpr)", default),
             ("before (dpr 0.35, full meshes, 20 Hz, old loop)", before), ("monitor, both arms hidden", hidden))  # fmt: skip
     for name, f in rows:
         print(f"{name:48s} {f['rate_hz']:9.1f} {f['p50_ms']:9.1f} {f['p95_ms']:9.1f} {f['max_ms']:9.1f} {f['n']:7d}"
@@ -330,7 +337,7 @@ def main() -> None:
           f"p50 latency {mon['p50_ms'] / max(base['p50_ms'], 1e-9):.2f}; monitor / before: rate "
           f"{mon['rate_hz'] / max(before['rate_hz'], 1e-9):.2f}, p95 latency {mon['p95_ms'] / max(before['p95_ms'], 1e-9):.2f}")  # fmt: skip
     if costs is not None:
-        for name, c in zip((f"{tol}, dpr {args.pixel_ratio:g}", "full meshes, dpr 0.35 (before)"), costs):
+        for name, c in zip((f"{tol}, dpr {args.pixel_ratio or 'own'}", "full meshes, dpr 0.35 (before)"), costs):
             print(f"3D frame in software WebGL, {name}: {c['frame_ms']:.1f} ms of draw calls (arm + ghost meshes "
                   f"{c['meshes_ms']:.1f} ms for {c['triangles']} triangles, background + floor {c['quads_ms']:.1f} ms; "
                   f"median of {c['frames']} frames)")

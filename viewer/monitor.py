@@ -7,8 +7,10 @@ A :class:`Monitor` serves one viser page (bound to 127.0.0.1 unless told otherwi
 - live uPlot charts: axis-4 speed reference / physical / twin [rpm], i_q of both [A];
 - replay controls (play / pause, speed, timeline scrubber) when replaying;
 - drive parameters and controller gains with their history (from the store), and buttons
-  that run matching and tuning in a worker thread (progress shown) and send gains (only
-  with ``allow_update``, after a confirmation modal).
+  that run matching and tuning in a worker thread (progress shown) and send gains (after
+  a confirmation modal). An action that writes to the store (sending gains; matching and
+  tuning when a store is connected: they save their results) runs only with
+  ``allow_update``; the server refuses it otherwise, whatever a client sends.
 
 Data come from a :class:`Recording`: a table of samples in :data:`COLUMNS` (SI: motor-side
 speed [rad/s], effort [A] or [N m], joint angles [rad]). A replay has the whole table; a
@@ -19,8 +21,10 @@ heavy runs on viser's event loop: GUI callbacks only set flags or start worker t
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -48,6 +52,8 @@ PLAYBACK_SPEEDS = ("0.1x", "0.25x", "0.5x", "1x", "2x", "5x")
 MAX_PLOT_POINTS = 400
 PLOT_CLOCK_LABEL = "sample time t [s]"  # the hidden series carrying each point's absolute time
 UPSCALE_CSS = "canvas { image-rendering: pixelated; }"  # how the page scales canvases up (see Monitor._build_panels)
+LOW_PIXEL_RATIO = 0.3  # the low-resolution 3D view for software WebGL (see MonitorConfig.pixel_ratio)
+ACTION_LABELS = {"match": "Run matching", "tune": "Run tuning", "send": "Send gains"}
 
 
 class PortInUseError(TwinError):
@@ -61,7 +67,8 @@ class MonitorConfig:
     Attributes:
         host: Interface to bind (127.0.0.1: this machine only; 0.0.0.0: every interface).
         port: TCP port; 0 lets the OS choose a free one.
-        allow_update: Enables "Send gains" (it still asks for confirmation).
+        allow_update: Allows the actions that write to the store: "Send gains" (it still
+            asks for confirmation) and, with a store, "Run matching" / "Run tuning".
         rate_hz: Rate of plot updates sent to the browser [Hz].
         scene_rate_hz: Rate of arm pose updates [Hz] (at most ``rate_hz``). Each makes the
             browser draw 3D frames for 250 ms, so above 4 Hz the view redraws continuously
@@ -71,13 +78,13 @@ class MonitorConfig:
             5 interleaved pairs under load), and the arm still moves visibly smoothly
             (axis 4 turns <= 12 degrees between poses at its peak speed).
         pixel_ratio: Resolution of the 3D view relative to CSS pixels [-] (viser's
-            ``fixedDpr`` page option, carried in :attr:`Monitor.url`); 0.3 draws an
-            eleventh of the pixels: soft edges, a clearly readable arm. In software WebGL
-            every 3D frame's pixels are drawn, resolved (4x MSAA) and read back, and the
-            continuously redrawn view takes the CPU the plots need (bench/bench_monitor.py,
-            3 interleaved pairs at load ~10: 0.3 against 0.35 gave 28.7 vs 25.7 Hz plot
-            updates and 20 vs 15 frames/s that showed new plot data). None: viser's
-            adaptive ratio (0.75..1 x the screen's; sharp on a real GPU).
+            ``fixedDpr`` page option, carried in :attr:`Monitor.url`). None (default):
+            the browser's own, which viser lowers to 0.75 x while frames are slow; sharp
+            on a GPU. :data:`LOW_PIXEL_RATIO` (0.3) draws an eleventh of the pixels, blocky
+            but readable: in software WebGL every 3D frame's pixels are drawn, resolved
+            (4x MSAA) and read back, and the continuously redrawn view takes the CPU the
+            plots need (bench/bench_monitor.py, 3 interleaved pairs at load ~10: 0.3
+            against 0.35 gave 28.7 vs 25.7 Hz plot updates).
         environment_map: Light the arm with viser's HDRI environment map (image-based
             lighting: costly per pixel in software WebGL) instead of plain lights.
         mesh_tolerance_m: Draw the arms with meshes simplified to this tolerance [m]
@@ -92,7 +99,7 @@ class MonitorConfig:
     allow_update: bool = False
     rate_hz: float = 40.0
     scene_rate_hz: float = 12.0
-    pixel_ratio: float | None = 0.3
+    pixel_ratio: float | None = None
     environment_map: bool = False
     mesh_tolerance_m: float | None = DISPLAY_TOLERANCE_M
     window_s: float = 5.0
@@ -611,6 +618,54 @@ def check_port_free(host: str, port: int) -> None:
                 raise PortInUseError(_port_message(host, port, str(exc))) from exc
 
 
+def listen_addresses(host: str) -> list[str]:
+    """The addresses a server bound to ``host`` can be reached at, non-loopback first.
+
+    An unspecified host (``0.0.0.0``, ``::`` or empty) is every interface: the IPv4
+    addresses of this machine's interfaces (Linux; elsewhere those of its host name),
+    plus ``::1`` for ``::``. Any other host is what it resolves to.
+    """
+    if host in ("", "0.0.0.0", "::"):
+        found = _interface_addresses() + (["::1"] if host == "::" else [])
+    else:
+        try:
+            found = [info[4][0] for info in socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)]
+        except socket.gaierror as exc:
+            raise ParameterError(f"monitor host {host!r} cannot be resolved ({exc}); use e.g. 127.0.0.1") from None
+    unique = list(dict.fromkeys(a.split("%")[0] for a in found)) or ["127.0.0.1"]
+    return sorted(unique, key=lambda a: ipaddress.ip_address(a).is_loopback)
+
+
+def _interface_addresses() -> list[str]:
+    """IPv4 addresses of the network interfaces (SIOCGIFADDR per interface on Linux)."""
+    try:
+        import fcntl
+        import struct
+
+        addresses = []
+        for _, name in socket.if_nameindex():
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+                try:
+                    packed = fcntl.ioctl(probe.fileno(), 0x8915, struct.pack("256s", name[:15].encode()))  # SIOCGIFADDR
+                except OSError:  # the interface has no IPv4 address
+                    continue
+                addresses.append(socket.inet_ntoa(packed[20:24]))
+        return addresses or ["127.0.0.1"]
+    except (ImportError, OSError, AttributeError):  # not Linux
+        return socket.gethostbyname_ex(socket.gethostname())[2] + ["127.0.0.1"]
+
+
+def exposure_warning(host: str, *, allow_update: bool) -> str | None:
+    """A warning when ``host`` is reachable from other machines (None on loopback only)."""
+    addresses = listen_addresses(host)
+    outside = [a for a in addresses if not ipaddress.ip_address(a).is_loopback]
+    if not outside:
+        return None
+    can = "watch it, write to the store and send gains (--allow-update)" if allow_update else "watch it"
+    return (f"warning: --host {host} listens beyond this machine, at {', '.join(addresses)}: anyone who can reach "
+            f"these addresses can {can} (no login); use --host 127.0.0.1 to keep the monitor local")
+
+
 def _port_message(host: str, port: int, why: str) -> str:
     return (
         f"port {port} on {host} is already in use ({why}); another monitor or program is "
@@ -650,8 +705,8 @@ class Monitor:
         store: Optional ``twin.store.Store``: the parameter panels show its history.
         actions: Optional {"match": fn, "tune": fn, "send": fn}: each ``fn(progress)``
             runs in a worker thread (``progress(fraction, text)`` updates the bar) and
-            returns a short markdown result. "send" is offered only with
-            ``config.allow_update``.
+            returns a short markdown result. One that writes (:meth:`writes`) runs only
+            with ``config.allow_update``.
         sources: Live sources started and stopped with the monitor (``start()``, ``stop()``).
     """
 
@@ -690,12 +745,16 @@ class Monitor:
         return self.server.get_port()
 
     @property
-    def url(self) -> str:
-        """Address to open in a browser (carrying ``pixel_ratio`` as viser's ``fixedDpr`` option)."""
-        host = self.config.host
-        shown = "127.0.0.1" if host in ("0.0.0.0", "") else f"[{host}]" if ":" in host else host
+    def urls(self) -> list[str]:
+        """Addresses to open in a browser, one per address listened on (:func:`listen_addresses`;
+        carrying ``pixel_ratio`` as viser's ``fixedDpr`` option)."""
         options = f"?fixedDpr={self.config.pixel_ratio:g}" if self.config.pixel_ratio is not None else ""
-        return f"http://{shown}:{self.port}/{options}"
+        return [f"http://{f'[{a}]' if ':' in a else a}:{self.port}/{options}" for a in listen_addresses(self.config.host)]
+
+    @property
+    def url(self) -> str:
+        """The first of :attr:`urls`."""
+        return self.urls[0]
 
     def start(self) -> Monitor:
         """Bind the port, build the scene and the panels, start the render thread.
@@ -797,11 +856,21 @@ class Monitor:
             self.show_ghost = gui.add_checkbox("Twin ghost", initial_value=self.ghost.visible)
             self.show_arm.on_update(lambda _: setattr(self.arm, "visible", self.show_arm.value))
             self.show_ghost.on_update(lambda _: setattr(self.ghost, "visible", self.show_ghost.value))
+            self.resolution_md = gui.add_markdown(self._resolution_text())
         if not rec.live:
             self._build_replay_controls()
         self._build_plots()
         self._build_parameter_panels()
         self._build_actions()
+
+    def _resolution_text(self) -> str:
+        """What resolution the 3D view is drawn at, and how to change it (shown in the page)."""
+        ratio = self.config.pixel_ratio
+        if ratio is None:
+            return (f"_3D view at the browser's own resolution. Slow (no GPU)? Add `?fixedDpr={LOW_PIXEL_RATIO:g}` "
+                    f"to this page's address or start the monitor with `--pixel-ratio {LOW_PIXEL_RATIO:g}`._")
+        return (f"_3D view at {ratio:g} x resolution (`--pixel-ratio {ratio:g}`: fast in software WebGL, blocky). "
+                "Sharp on a GPU: start the monitor without `--pixel-ratio`._")
 
     def _source_text(self) -> str:
         rec = self.recording
@@ -914,29 +983,51 @@ class Monitor:
             lines.append(f"| {_entry_field(entry, 'id', '')} | {_entry_field(entry, 'produced_by', '')} | " + " | ".join(cells) + " |")
         return "\n".join(lines)
 
+    def writes(self, name: str) -> bool:
+        """Whether action ``name`` writes to the store: sending gains always; matching and
+        tuning when a store is connected (they save their results there)."""
+        return name == "send" or self.store is not None
+
+    def refusal(self, name: str) -> str | None:
+        """Why action ``name`` may not run here (None: it may). Checked on the server when
+        a click arrives, not only by disabling the button: viser does not enforce
+        ``disabled``, and any websocket client can send a click."""
+        label = ACTION_LABELS[name]
+        if name not in self.actions:
+            return f"{label} is not available here (sending needs a live run followed with --db)"
+        if self.writes(name) and not self.config.allow_update:
+            return f"{label} writes to the store; start the monitor with --allow-update to allow it"
+        return None
+
     def _build_actions(self) -> None:
         gui = self.server.gui
+        hints = {"match": "Identify J, B, R, L of the twin from the recent data",
+                 "tune": "Optimize the controller gains on the matched twin (ITAE)",
+                 "send": "Send the tuned gains to the physical controller"}  # fmt: skip
+        buttons = {}
         with gui.add_folder("Actions", order=7):
-            self.match_button = gui.add_button("Run matching", disabled="match" not in self.actions,
-                                               hint="Identify J, B, R, L of the twin from the recent data")  # fmt: skip
-            self.tune_button = gui.add_button("Run tuning", disabled="tune" not in self.actions,
-                                              hint="Optimize the controller gains on the matched twin (ITAE)")  # fmt: skip
-            send_allowed = self.config.allow_update and "send" in self.actions
-            self.send_button = gui.add_button(
-                "Send gains", disabled=not send_allowed, color="red",
-                hint="Send the tuned gains to the physical controller" if send_allowed
-                else "Disabled: start the monitor with --allow-update to send gains",
-            )  # fmt: skip
+            for name, label in ACTION_LABELS.items():
+                why = self.refusal(name)
+                buttons[name] = gui.add_button(label, disabled=why is not None, hint=f"Disabled: {why}" if why else hints[name],
+                                               **({"color": "red"} if name == "send" else {}))  # fmt: skip
             self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
             self.status_md = gui.add_markdown("_Idle._")
+        self.match_button, self.tune_button, self.send_button = buttons["match"], buttons["tune"], buttons["send"]
         self.match_button.on_click(lambda _: self._start_job("match"))
         self.tune_button.on_click(lambda _: self._start_job("tune"))
         self.send_button.on_click(lambda event: self._confirm_send(event))
 
+    def _refuse(self, name: str) -> bool:
+        """Show (page and stderr) why ``name`` may not run; True when refused."""
+        why = self.refusal(name)
+        if why is not None:
+            self.status_md.content = f"**Refused:** {why}."
+            print(f"servotwin monitor: refused a click on {ACTION_LABELS[name]!r}: {why}", file=sys.stderr, flush=True)
+        return why is not None
+
     def _confirm_send(self, event) -> None:
         """Ask the person who clicked (a modal in their browser) before sending gains."""
-        if not (self.config.allow_update and "send" in self.actions):
-            self.status_md.content = "_Sending gains is disabled (start with --allow-update)._"
+        if self._refuse("send"):
             return
         target = event.client.gui if event.client is not None else self.server.gui
         with target.add_modal("Send gains to the physical controller?") as modal:
@@ -956,13 +1047,14 @@ class Monitor:
             self.status_md.content = "_Send cancelled._"
 
     def _start_job(self, name: str) -> None:
-        """Run an action in a worker thread (one at a time), showing progress."""
+        """Run an action in a worker thread (one at a time), showing progress; refused
+        (nothing runs) when :meth:`refusal` says so."""
+        if self._refuse(name):
+            return
         if self.job is not None and self.job.is_alive():
             self.status_md.content = f"_Busy: wait for the running job to finish before starting {name}._"
             return
-        action = self.actions.get(name)
-        if action is None:
-            return
+        action = self.actions[name]
         buttons = (self.match_button, self.tune_button, self.send_button)
         enabled = [not b.disabled for b in buttons]
         for b in buttons:
@@ -1306,4 +1398,4 @@ def build_monitor(config: MonitorConfig, *, replay: str | None = None, db: str |
 def _open_store(url: str):
     from twin.store import Store
 
-    return Store(url)
+    return Store(url, create=False)  # the store must exist: the monitor never creates one

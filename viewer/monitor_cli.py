@@ -4,8 +4,10 @@ Without ``--replay`` and ``--db`` it runs the built-in live simulation of the ar
 "physical" MuJoCo arm with an unknown payload and its twin as a ghost), so there is
 always something moving. ``--replay`` takes an axis log (``NAME.csv`` / ``NAME.json`` /
 the stem) or, with ``--db``, a stored run (its id or name). ``--db`` alone follows the
-newest run in the store live. Ctrl-C or SIGTERM stops it cleanly (the port is freed).
-Port in use -> a one-line message and exit status 2.
+newest run in the store live (the store must exist: the monitor never creates one).
+Ctrl-C or SIGTERM stops it cleanly (the port is freed). Port in use -> a one-line message
+and exit status 2. A ``--host`` reachable from other machines prints a warning on stderr
+naming the addresses it listens on.
 """
 
 from __future__ import annotations
@@ -18,25 +20,27 @@ import threading
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the monitor's options to ``parser`` (defaults from :class:`viewer.monitor.MonitorConfig`)."""
-    from viewer.monitor import MonitorConfig  # light: numpy and twin.errors only
+    from viewer.monitor import LOW_PIXEL_RATIO, MonitorConfig  # light: numpy and twin.errors only
 
     d = MonitorConfig()
     parser.add_argument("--host", default="127.0.0.1",
-                        help="interface to bind (default 127.0.0.1: this machine only; 0.0.0.0 for all)")
+                        help="interface to bind (default 127.0.0.1: this machine only; 0.0.0.0: every interface, "
+                             "reachable by anyone on the network, with a warning)")
     parser.add_argument("--port", type=int, default=8080, help="TCP port (default 8080; 0: any free port)")
     parser.add_argument("--replay", metavar="RUN_OR_LOG",
                         help="replay an axis log (NAME.csv, NAME.json or stem) or, with --db, a stored run id/name")
     parser.add_argument("--db", metavar="URL",
                         help="data store URL or SQLite path (e.g. sqlite:///servotwin.sqlite): follow its newest run live")
     parser.add_argument("--allow-update", action="store_true",
-                        help="enable 'Send gains' to the physical controller (asks for confirmation)")
+                        help="allow the actions that write to the store: 'Send gains' to the physical controller "
+                             "(asks for confirmation) and, with --db, 'Run matching' / 'Run tuning' (they save results)")
     parser.add_argument("--rate", type=float, default=d.rate_hz, help=f"plot update rate [Hz] (default {d.rate_hz:g})")
     parser.add_argument("--scene-rate", type=float, default=d.scene_rate_hz,
                         help=f"arm pose update rate [Hz] (default {d.scene_rate_hz:g}; each pose update is 3D frames to draw)")
     parser.add_argument("--window", type=float, default=d.window_s, help=f"time span of the plots [s] (default {d.window_s:g})")
-    parser.add_argument("--pixel-ratio", type=float, default=d.pixel_ratio,
-                        help=f"resolution of the 3D view per CSS pixel (default {d.pixel_ratio:g}: fast in software WebGL; "
-                             "0: the browser's own, sharp on a GPU)")
+    parser.add_argument("--pixel-ratio", type=float, default=0.0,
+                        help="resolution of the 3D view per CSS pixel (default 0: the browser's own, sharp on a GPU; "
+                             f"{LOW_PIXEL_RATIO:g}: blocky but fast in software WebGL, for a machine without a GPU)")
     parser.add_argument("--mesh-tolerance", type=float, default=1000.0 * d.mesh_tolerance_m, metavar="MM",
                         help=f"draw the arm with meshes simplified to this tolerance [mm] (default {1000.0 * d.mesh_tolerance_m:g}: "
                              "a third of the triangles, no visible change; 0: the model's full meshes)")
@@ -46,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Serve until Ctrl-C / SIGTERM. Returns 0 (errors raise TwinError -> exit 2)."""
-    from viewer.monitor import MonitorConfig, build_monitor
+    from viewer.monitor import MonitorConfig, build_monitor, exposure_warning
 
     config = MonitorConfig(host=args.host, port=args.port, allow_update=args.allow_update,
                            rate_hz=args.rate, scene_rate_hz=args.scene_rate, window_s=args.window,
@@ -57,7 +61,10 @@ def run(args: argparse.Namespace) -> int:
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         monitor.start()
-        print(f"servotwin monitor: serving {monitor.recording.title} at {monitor.url}", flush=True)
+        print(f"servotwin monitor: serving {monitor.recording.title} at {' '.join(monitor.urls)}", flush=True)
+        warning = exposure_warning(config.host, allow_update=config.allow_update)
+        if warning:
+            print(f"servotwin monitor: {warning}", file=sys.stderr, flush=True)
         if config.mesh_tolerance_m is not None and not monitor.meshes_simplified:
             print("servotwin monitor: manifold3d is not installed, so the arm is drawn with its full meshes "
                   "(3D frames cost ~1.7x in software WebGL); pip install manifold3d", flush=True)

@@ -278,3 +278,21 @@ def test_reader_opens_an_existing_store_and_changes_no_file(tmp_path):
     with pytest.raises(StoreError, match="holds no servotwin store"):
         Store(path, prefix="other_", create=False)  # the tables of another prefix are absent
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # no byte changed, nothing added
+
+
+@pytest.mark.parametrize("command", [
+    pytest.param(["monitor", "--replay", "1", "--port", "0"], id="monitor-replay"),
+    pytest.param(["monitor", "--port", "0"], id="monitor-follow"),
+    pytest.param(["report", "1", "--no-render", "--out", "{tmp}/rep"], id="report"),
+])
+@pytest.mark.parametrize("url", READER_URLS)
+def test_store_reading_commands_exit_2_and_create_nothing(command, url, tmp_path, monkeypatch, capsys):
+    """Every command that only reads a store: exit 2, one line on stderr, no traceback, nothing on disk."""
+    from servotwin.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    argv = [a.format(tmp=tmp_path) for a in command] + ["--db", url.format(tmp=tmp_path)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err and "error:" in err, err
+    assert list(tmp_path.iterdir()) == []

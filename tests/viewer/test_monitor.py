@@ -30,6 +30,7 @@ from viewer.monitor import (
     COLUMNS,
     Q,
     PLOT_CLOCK_LABEL,
+    LOW_PIXEL_RATIO,
     DemoArmSimulation,
     Monitor,
     MonitorConfig,
@@ -426,6 +427,97 @@ def test_stored_run_replays_with_its_twin_and_send_writes_the_update_protocol(tm
     assert event["payload"]["param_id"] == sent["id"] and sent["values"]["kp_s"] == 0.05
 
 
+def test_actions_that_write_need_allow_update():
+    """Sending always writes; matching and tuning write when a store is connected."""
+    rec = recording_from_columns(np.arange(3.0), {"vel": np.zeros(3), "i_q": np.zeros(3)}, {}, title="x")
+    actions = {name: (lambda progress: "") for name in ("match", "tune", "send")}
+    store = object()  # only its presence matters here
+    for config, with_store, refused in (
+        (MonitorConfig(), False, {"send"}),  # a replay of a file: matching, tuning write nothing
+        (MonitorConfig(), True, {"match", "tune", "send"}),
+        (MonitorConfig(allow_update=True), True, set()),
+    ):
+        monitor = Monitor(config, rec, store=store if with_store else None, actions=actions)
+        assert {name for name in actions if monitor.refusal(name)} == refused
+        assert all("--allow-update" in monitor.refusal(name) for name in refused)
+    assert "not available" in Monitor(MonitorConfig(allow_update=True), rec, actions={}).refusal("send")
+
+
+async def _forge(port: int, updates: list[tuple[str, dict]]) -> None:
+    """Act as a viser client without a browser: the handshake (version subprotocol, the
+    first camera message registers the client), then GUI updates as the page sends them
+    (a button click is ``{"value": True}``; viser's client checks ``disabled``, its
+    server does not)."""
+    import asyncio
+
+    import msgspec
+    import viser
+    import websockets
+
+    camera = {"type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0), "position": (2.0, -2.0, 1.5), "fov": 1.0,
+              "near": 0.01, "far": 100.0, "image_height": 720, "image_width": 1024, "look_at": (0.0, 0.0, 0.5),
+              "up_direction": (0.0, 0.0, 1.0)}  # fmt: skip
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
+                                  max_size=None) as ws:  # fmt: skip
+        await ws.send(msgspec.msgpack.encode(camera))
+        for uuid, update in updates:
+            await ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": update}))
+        await asyncio.sleep(0.5)  # let the server read them before the connection closes
+
+
+def test_forged_clicks_on_writing_actions_are_refused_on_the_server(tmp_path, capsys):
+    """A websocket client clicks the disabled Run matching / Run tuning / Send gains of a
+    monitor following a store without --allow-update: no job starts, nothing is written,
+    the page and stderr say why. A checkbox toggled in the same connection shows that
+    the forged messages do reach the server's callbacks."""
+    import asyncio
+
+    store, run_id = _store_with_run(tmp_path)
+    t = np.arange(0.0, 2.0, 0.01)
+    store.append_samples(run_id, t, {"pos": GEAR * q4_exact(t), "vel": np.ones_like(t), "i_q": np.ones_like(t)})
+    monitor = build_monitor(MonitorConfig(port=0, rate_hz=TEST_RATE_HZ), db=str(store.url))
+    assert set(monitor.actions) == {"match", "tune", "send"}  # all three exist here (a live run with a store)
+    monitor.start()
+    try:
+        buttons = (monitor.match_button, monitor.tune_button, monitor.send_button)
+        assert all(b.disabled for b in buttons)
+        clicks = [(b._impl.uuid, {"value": True}) for b in buttons]
+        asyncio.run(_forge(monitor.port, [*clicks, (monitor.show_arm._impl.uuid, {"value": False})]))
+        err = ""
+
+        def handled() -> bool:
+            nonlocal err
+            err += capsys.readouterr().err
+            return not monitor.arm.visible and err.count("servotwin monitor: refused a click") == 3
+
+        assert browser.wait_until(handled, timeout_s=20), err
+        for label in ("Run matching", "Run tuning", "Send gains"):
+            assert f"refused a click on '{label}': {label} writes to the store; start the monitor with --allow-update" in err
+        assert monitor.status_md.content.startswith("**Refused:**") and "--allow-update" in monitor.status_md.content
+        assert monitor.job is None  # no worker thread was ever started
+    finally:
+        monitor.stop()
+    assert store.params_history("drive") == [] and store.params_history("gains") == [] and store.events() == []
+
+
+def test_monitor_is_sharp_by_default_and_says_so(replay_log):
+    """No fixedDpr in the URL by default (the browser's own resolution); the low-resolution
+    mode is asked for, carried in the URL, and the page names the one in use."""
+    for ratio, option in ((None, ""), (0.3, "?fixedDpr=0.3")):
+        monitor = build_monitor(MonitorConfig(port=0, rate_hz=TEST_RATE_HZ, pixel_ratio=ratio), replay=str(replay_log))
+        monitor.start()
+        try:
+            assert monitor.url == f"http://127.0.0.1:{monitor.port}/{option}"
+            text = monitor.resolution_md.content
+            if ratio is None:
+                assert "browser's own resolution" in text and "--pixel-ratio 0.3" in text
+            else:
+                assert "0.3 x resolution" in text and "without `--pixel-ratio`" in text
+        finally:
+            monitor.stop()
+    assert MonitorConfig().pixel_ratio is None
+
+
 # ----------------------------------------------------------------------------- CLI
 
 
@@ -454,6 +546,37 @@ def test_cli_mesh_tolerance_out_of_range_exits_2_before_serving():
     assert "mesh_tolerance_m" in err and "out of range" in err
     assert "http://" not in out  # refused before any server was started
 
+def test_cli_host_beyond_loopback_warns_with_the_real_addresses(replay_log):
+    """--host 0.0.0.0: the URLs of the real addresses on stdout, a warning naming them on
+    stderr, and the page is served at a non-loopback address (when the machine has one)."""
+    from viewer.monitor import listen_addresses
+
+    addresses = listen_addresses("0.0.0.0")
+    outside = [a for a in addresses if a != "127.0.0.1"]
+    proc = _monitor_process("--host", "0.0.0.0", "--port", "0", "--replay", str(replay_log))
+    try:
+        line = ""
+        deadline = time.monotonic() + 60
+        while "serving" not in line and time.monotonic() < deadline and proc.poll() is None:
+            line = proc.stdout.readline()
+        port = int(line.rsplit(":", 1)[1].strip(" /\n"))  # the last URL is 127.0.0.1's (loopback last)
+        for address in addresses:
+            assert f"http://{address}:{port}/" in line
+        if outside:
+            with urllib.request.urlopen(f"http://{outside[0]}:{port}/", timeout=10) as page:
+                assert page.status == 200
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    warnings = [w for w in err.splitlines() if "warning" in w]
+    if not outside:  # a machine with loopback only: nothing is reachable from outside
+        assert warnings == [], err
+        return
+    assert len(warnings) == 1 and f"at {', '.join(addresses)}:" in warnings[0] and "--host 127.0.0.1" in warnings[0], err
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_cli_serves_then_stops_cleanly_on_signal(sig):
@@ -472,7 +595,9 @@ def test_cli_serves_then_stops_cleanly_on_signal(sig):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, proc.stderr.read()
+    err = proc.stderr.read()
+    assert proc.returncode == 0, err
+    assert "warning" not in err  # 127.0.0.1 (the default) is this machine only
     assert port_is_free(port)
 
 
@@ -483,6 +608,9 @@ def test_cli_serves_then_stops_cleanly_on_signal(sig):
 def chromium():
     with browser.chromium(width=1024, height=720) as context:
         yield context
+
+
+CANVAS_WIDTHS = "() => { const c = window.__viserMutable.canvas; return [c.width, c.getBoundingClientRect().width]; }"
 
 
 def _canvas(image: np.ndarray) -> np.ndarray:
@@ -504,14 +632,20 @@ def test_replay_in_browser_draws_the_logged_motion(chromium, replay_log):
         sent.append(time.monotonic())
         return "gains sent"
 
-    monitor = build_monitor(MonitorConfig(port=0, rate_hz=TEST_RATE_HZ, allow_update=True), replay=str(replay_log), urdf=urdf)
+    # The low-resolution mode (the pixel counts below are for it).
+    config = MonitorConfig(port=0, rate_hz=TEST_RATE_HZ, allow_update=True, pixel_ratio=LOW_PIXEL_RATIO)
+    monitor = build_monitor(config, replay=str(replay_log), urdf=urdf)
     monitor.actions["send"] = send
     monitor.start()
     port = monitor.port
     try:
+        assert monitor.url.endswith(f"/?fixedDpr={LOW_PIXEL_RATIO:g}")
         page, record = browser.open_page(chromium, monitor.url)
         joint4_node = monitor.arm.node_names["joint_4"]
         browser.wait_for_node(page, joint4_node)
+        # viser read the option: the WebGL canvas is drawn at pixel_ratio x its CSS size.
+        width, css_width = page.evaluate(CANVAS_WIDTHS)
+        assert width == pytest.approx(LOW_PIXEL_RATIO * css_width, abs=1.0)  # rounded to whole pixels
 
         # A control in the browser reaches the server: Pause stops the replay clock.
         page.get_by_role("button", name="Pause").click()
@@ -584,13 +718,15 @@ def test_live_demo_in_browser_plots_and_obeys_controls(chromium):
     monitor.start()
     port = monitor.port
     try:
-        assert monitor.url.endswith(f"/?fixedDpr={monitor.config.pixel_ratio:g}")  # the 3D view's resolution
+        assert "fixedDpr" not in monitor.url  # sharp by default
         page, record = browser.open_page(chromium, monitor.url)
         browser.wait_for_node(page, monitor.arm.node_names["joint_4"])
-        # viser read the option: the WebGL canvas is drawn at pixel_ratio x its CSS size.
-        width, css_width = page.evaluate("() => { const c = window.__viserMutable.canvas;"
-                                         " return [c.width, c.getBoundingClientRect().width]; }")  # fmt: skip
-        assert width == pytest.approx(monitor.config.pixel_ratio * css_width, abs=1.0)  # rounded to whole pixels
+        # The browser's own resolution: devicePixelRatio x the CSS size, which viser's
+        # adaptive resolution lowers to 0.75 x while frames are slow (as in software WebGL).
+        width, css_width = page.evaluate(CANVAS_WIDTHS)
+        dpr = page.evaluate("() => window.devicePixelRatio")
+        assert 0.75 * dpr * css_width - 1.0 <= width <= dpr * css_width + 1.0  # whole pixels
+        page.get_by_text("3D view at the browser's own resolution").wait_for(timeout=20000)  # the page says which
         # The newest absolute sample time: the last point of the hidden clock series.
         last_x = ("(u) => { const r = window.__viserTestpoints && window.__viserTestpoints.uplots"
                   " && window.__viserTestpoints.uplots[u]; if (!r) return null;"
