@@ -30,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--replay", metavar="RUN_OR_LOG",
                         help="replay an axis log (NAME.csv, NAME.json or stem) or, with --db, a stored run id/name")
     parser.add_argument("--db", metavar="URL",
-                        help="data store URL or SQLite path (e.g. sqlite:///servotwin.sqlite): follow its newest run live")
+                        help="an existing data store's URL or SQLite path (e.g. sqlite:///servotwin.sqlite; "
+                             "never created here): follow its newest run live")
     parser.add_argument("--allow-update", action="store_true",
                         help="allow the actions that write to the store: 'Send gains' to the physical controller "
                              "(asks for confirmation) and, with --db, 'Run matching' / 'Run tuning' (they save results)")
@@ -43,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"{LOW_PIXEL_RATIO:g}: blocky but fast in software WebGL, for a machine without a GPU)")
     parser.add_argument("--mesh-tolerance", type=float, default=1000.0 * d.mesh_tolerance_m, metavar="MM",
                         help=f"draw the arm with meshes simplified to this tolerance [mm] (default {1000.0 * d.mesh_tolerance_m:g}: "
-                             "a third of the triangles, no visible change; 0: the model's full meshes)")
+                             "a third of the triangles, edges within a pixel; 0: the model's full meshes)")
     parser.add_argument("--environment-map", action="store_true",
                         help="light the arm with an HDRI environment map (nicer, slow without a GPU)")
 

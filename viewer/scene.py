@@ -111,8 +111,8 @@ MATTE_ROUGHNESS = 0.7
 # times each draw call; load ~8). At 4 mm, 66 % of them go (4742 -> 1614 per arm: the
 # 48-facet cylinders keep ~12-16 facets where they are large; 12.3 of 17.2 ms), and no
 # surface moves by more than 5.6 mm (measured): one CSS pixel in the monitor's default
-# view (the arm, ~1.9 m, spans ~320 CSS pixels: ~6 mm each) and a quarter of a pixel of
-# the 3D view as drawn at pixel_ratio 0.3.
+# view (the arm, ~1.9 m, spans ~320 CSS pixels: ~6 mm each), so an edge shifts by a
+# pixel at most at the browser's own resolution and by a third of one at pixel_ratio 0.3.
 DISPLAY_TOLERANCE_M = 0.004
 
 
