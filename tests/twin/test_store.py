@@ -296,3 +296,17 @@ def test_store_reading_commands_exit_2_and_create_nothing(command, url, tmp_path
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "Traceback" not in err and "error:" in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_reader_opens_only_a_store_that_exists(store, store_url):
+    """On every backend: this prefix's tables are found, another prefix's are not (and stay absent)."""
+    url, prefix = store_url
+    run = store.create_run("a", "recorded")
+    with Store(url, prefix=prefix, create=False) as reader:
+        assert [r["id"] for r in reader.runs()] == [run]
+    other = f"x{uuid.uuid4().hex[:10]}_"
+    with pytest.raises(StoreError, match="holds no servotwin store"):
+        Store(url, prefix=other, create=False)
+    import sqlalchemy as sa
+
+    assert not any(name.startswith(other) for name in sa.inspect(store.engine).get_table_names())
