@@ -652,7 +652,10 @@ def _interface_addresses() -> list[str]:
                 addresses.append(socket.inet_ntoa(packed[20:24]))
         return addresses or ["127.0.0.1"]
     except (ImportError, OSError, AttributeError):  # not Linux
-        return socket.gethostbyname_ex(socket.gethostname())[2] + ["127.0.0.1"]
+        try:
+            return socket.gethostbyname_ex(socket.gethostname())[2] + ["127.0.0.1"]
+        except OSError:
+            return ["127.0.0.1"]
 
 
 def exposure_warning(host: str, *, allow_update: bool) -> str | None:
@@ -994,7 +997,7 @@ class Monitor:
         ``disabled``, and any websocket client can send a click."""
         label = ACTION_LABELS[name]
         if name not in self.actions:
-            return f"{label} is not available here (sending needs a live run followed with --db)"
+            return f"{label} is not available here" + (" (sending needs a live run followed with --db)" if name == "send" else "")
         if self.writes(name) and not self.config.allow_update:
             return f"{label} writes to the store; start the monitor with --allow-update to allow it"
         return None
