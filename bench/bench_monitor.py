@@ -32,8 +32,9 @@ finish it): the arm meshes' triangles, not pixels, were most of a frame.
 
 Rows: the monitor in its low-resolution mode for software WebGL (``--pixel-ratio``,
 default :data:`viewer.monitor.LOW_PIXEL_RATIO`; every other option its default); the
-monitor with all defaults (the browser's own resolution, as a person gets it without
-``--pixel-ratio``); the monitor as this benchmark found it before the
+monitor at the browser's own resolution, kept there (``min_fps=0``: what a page gets by
+default until it measures its frame rate, see ``MonitorConfig.min_fps``); the monitor as
+this benchmark found it before the
 display meshes (pixel ratio 0.35, full meshes, poses at 20 Hz through ViserUrdf's
 update_cfg sent right after the plots, and a render thread that slept a full period after
 each frame's work: ``BEFORE``); and with both arms hidden (no 3D frames).
@@ -316,7 +317,7 @@ def main() -> None:
     with browser.chromium() as context:
         base = run_baseline(context, args.seconds, args.rate)
         mon, server_hz = run_monitor(context, args.seconds, args.rate, **config)
-        default, _ = run_monitor(context, args.seconds, defaults.rate_hz)
+        own, _ = run_monitor(context, args.seconds, args.rate, min_fps=0.0)
         before, before_server_hz = run_monitor(context, args.seconds, args.rate, render_loop=period_after_work_loop, **BEFORE)
         hidden, _ = run_monitor(context, args.seconds, args.rate, hide_arms=True, **config)
         costs = None if args.no_draw_costs else (draw_costs(context, **config), draw_costs(context, **BEFORE))
@@ -325,7 +326,7 @@ def main() -> None:
     tol = f"{args.mesh_tolerance:g} mm meshes" if config["mesh_tolerance_m"] else "full meshes"
     rows = (("baseline (bare viser uPlot)", base),
             (f"monitor (dpr {args.pixel_ratio or 'own'}, {tol}, poses {args.scene_rate:g} Hz)", mon),
-            ("monitor, all defaults (the browser's own dpr)", default),
+            ("monitor, the browser's own dpr (min_fps 0)", own),
             ("before (dpr 0.35, full meshes, 20 Hz, old loop)", before), ("monitor, both arms hidden", hidden))  # fmt: skip
     for name, f in rows:
         print(f"{name:48s} {f['rate_hz']:9.1f} {f['p50_ms']:9.1f} {f['p95_ms']:9.1f} {f['max_ms']:9.1f} {f['n']:7d}"

@@ -5,6 +5,8 @@ A :class:`Monitor` serves one viser page (bound to 127.0.0.1 unless told otherwi
 - the ER20C-like arm from the URDF and, over it, the twin as a translucent ghost;
 - a gap indicator on the effort channel (colour graded, see :mod:`viewer.scene`);
 - live uPlot charts: axis-4 speed reference / physical / twin [rpm], i_q of both [A];
+- the 3D view at the browser's own resolution, lowered by each page that draws too few
+  frames per second (``MonitorConfig.min_fps``), or at a fixed ``pixel_ratio``;
 - replay controls (play / pause, speed, timeline scrubber) when replaying;
 - drive parameters and controller gains with their history (from the store), and buttons
   that run matching and tuning in a worker thread (progress shown) and send gains (after
@@ -53,6 +55,49 @@ MAX_PLOT_POINTS = 400
 PLOT_CLOCK_LABEL = "sample time t [s]"  # the hidden series carrying each point's absolute time
 UPSCALE_CSS = "canvas { image-rendering: pixelated; }"  # how the page scales canvases up (see Monitor._build_panels)
 LOW_PIXEL_RATIO = 0.3  # the low-resolution 3D view for software WebGL (see MonitorConfig.pixel_ratio)
+ADAPT_WARMUP_MS = 3000.0  # the page's first seconds (meshes uploaded, panels built) are not judged
+ADAPT_WINDOW_MS = 3000.0  # the frame rate is judged over this span
+# The page's own choice of resolution (see MonitorConfig.min_fps), run in each browser
+# (viser's RunJavascriptMessage). It counts requestAnimationFrame callbacks: a browser
+# draws them at the display's rate (60/s) unless its main thread is saturated, which
+# in software WebGL the continuously redrawn 3D view does (bench/bench_monitor.py: 7 3D
+# frames/s at the browser's own resolution). Below min_fps it sets viser's fixedDpr (its
+# dev-settings store, as the ?fixedDpr= option does) and says so in the View panel.
+# A gap over 500 ms (a hidden tab) restarts the window.
+ADAPT_JS = """(() => {
+  if (window.__servotwinAdapt) return;
+  const low = %(low)s, minFps = %(min_fps)s, warmup = %(warmup)s, span = %(span)s;
+  const state = window.__servotwinAdapt = {fps: null, ratio: null};
+  const settings = () => window.__viserTestpoints && window.__viserTestpoints.devSettings;
+  let first = null, start = null, last = null, frames = 0;
+  const tick = (now) => {
+    const store = settings();
+    if (store && store.get().fixedDpr !== null) { state.ratio = store.get().fixedDpr; return; }  // fixed: keep it
+    if (first === null) first = now;
+    if (last !== null && now - last > 500) { start = null; }
+    last = now;
+    if (now - first < warmup) { requestAnimationFrame(tick); return; }
+    if (start === null) { start = now; frames = 0; }
+    frames += 1;
+    if (now - start >= span) {
+      state.fps = 1000 * frames / (now - start);
+      if (store && state.fps < minFps) {
+        store.set({fixedDpr: low});
+        state.ratio = low;
+        const css = document.createElement("style");
+        css.textContent = "%(upscale)s";
+        document.head.appendChild(css);
+        const note = document.getElementById("servotwin-resolution");
+        if (note) note.textContent = `3D view at ${low} x resolution: this page drew ${state.fps.toFixed(0)} frames/s ` +
+          `at the browser's own (below ${minFps}). Sharp always: start the monitor with --min-fps 0.`;
+        return;
+      }
+      start = now; frames = 0;
+    }
+    requestAnimationFrame(tick);
+  };
+  requestAnimationFrame(tick);
+})();"""
 ACTION_LABELS = {"match": "Run matching", "tune": "Run tuning", "send": "Send gains"}
 
 
@@ -79,12 +124,17 @@ class MonitorConfig:
             (axis 4 turns <= 12 degrees between poses at its peak speed).
         pixel_ratio: Resolution of the 3D view relative to CSS pixels [-] (viser's
             ``fixedDpr`` page option, carried in :attr:`Monitor.url`). None (default):
-            the browser's own, which viser lowers to 0.75 x while frames are slow; sharp
-            on a GPU. :data:`LOW_PIXEL_RATIO` (0.3) draws an eleventh of the pixels, blocky
+            the browser's own, sharp on a GPU (viser lowers it to 0.75 x while frames
+            are slow; the page to :data:`LOW_PIXEL_RATIO` below ``min_fps``).
+            :data:`LOW_PIXEL_RATIO` (0.3) draws an eleventh of the pixels, blocky
             but readable: in software WebGL every 3D frame's pixels are drawn, resolved
             (4x MSAA) and read back, and the continuously redrawn view takes the CPU the
             plots need (bench/bench_monitor.py, 3 interleaved pairs at load ~10: 0.3
             against 0.35 gave 28.7 vs 25.7 Hz plot updates).
+        min_fps: Without ``pixel_ratio``, each page drops its 3D view to
+            :data:`LOW_PIXEL_RATIO` when it draws fewer frames per second than this
+            (judged over 3 s after the first 3 s; :data:`ADAPT_JS`) and says so in the
+            View panel; 0: never (the browser's own resolution stays).
         environment_map: Light the arm with viser's HDRI environment map (image-based
             lighting: costly per pixel in software WebGL) instead of plain lights.
         mesh_tolerance_m: Draw the arms with meshes simplified to this tolerance [m]
@@ -100,6 +150,7 @@ class MonitorConfig:
     rate_hz: float = 40.0
     scene_rate_hz: float = 12.0
     pixel_ratio: float | None = None
+    min_fps: float = 20.0
     environment_map: bool = False
     mesh_tolerance_m: float | None = DISPLAY_TOLERANCE_M
     window_s: float = 5.0
@@ -114,6 +165,8 @@ class MonitorConfig:
             raise ParameterError(f"monitor scene_rate_hz {self.scene_rate_hz} is out of range; use 1 .. 240 Hz")
         if self.pixel_ratio is not None and not 0.1 <= self.pixel_ratio <= 4.0:
             raise ParameterError(f"monitor pixel_ratio {self.pixel_ratio} is out of range; use 0.1 .. 4 or None (adaptive)")
+        if not 0.0 <= self.min_fps <= 1000.0:
+            raise ParameterError(f"monitor min_fps {self.min_fps} is out of range; use 0 (never lower the resolution) .. 1000")
         if self.mesh_tolerance_m is not None and not 1e-4 <= self.mesh_tolerance_m <= 0.05:
             raise ParameterError(f"monitor mesh_tolerance_m {self.mesh_tolerance_m} is out of range; "
                                  "use 0.0001 .. 0.05 m or None (the full meshes)")
@@ -859,7 +912,14 @@ class Monitor:
             self.show_ghost = gui.add_checkbox("Twin ghost", initial_value=self.ghost.visible)
             self.show_arm.on_update(lambda _: setattr(self.arm, "visible", self.show_arm.value))
             self.show_ghost.on_update(lambda _: setattr(self.ghost, "visible", self.show_ghost.value))
-            self.resolution_md = gui.add_markdown(self._resolution_text())
+            self.resolution_html = gui.add_html(f'<div id="servotwin-resolution" style="font-size:0.85em;opacity:0.8">'
+                                                f"{self._resolution_text()}</div>")
+        if self.config.pixel_ratio is None and self.config.min_fps > 0:
+            from viser import _messages  # viser has no public call for a page script (its plotly setup uses this)
+
+            source = ADAPT_JS % {"low": f"{LOW_PIXEL_RATIO:g}", "min_fps": f"{self.config.min_fps:g}", "upscale": UPSCALE_CSS,
+                                 "warmup": f"{ADAPT_WARMUP_MS:g}", "span": f"{ADAPT_WINDOW_MS:g}"}  # fmt: skip
+            gui._websock_interface.queue_message(_messages.RunJavascriptMessage(source=source))  # kept for late pages
         if not rec.live:
             self._build_replay_controls()
         self._build_plots()
@@ -867,13 +927,16 @@ class Monitor:
         self._build_actions()
 
     def _resolution_text(self) -> str:
-        """What resolution the 3D view is drawn at, and how to change it (shown in the page)."""
-        ratio = self.config.pixel_ratio
-        if ratio is None:
-            return (f"_3D view at the browser's own resolution. Slow (no GPU)? Add `?fixedDpr={LOW_PIXEL_RATIO:g}` "
-                    f"to this page's address or start the monitor with `--pixel-ratio {LOW_PIXEL_RATIO:g}`._")
-        return (f"_3D view at {ratio:g} x resolution (`--pixel-ratio {ratio:g}`: fast in software WebGL, blocky). "
-                "Sharp on a GPU: start the monitor without `--pixel-ratio`._")
+        """What resolution the 3D view is drawn at, and how to change it (the page's script
+        replaces it when it lowers the resolution)."""
+        ratio, low = self.config.pixel_ratio, f"{LOW_PIXEL_RATIO:g}"
+        if ratio is not None:
+            return (f"3D view at {ratio:g} x resolution (--pixel-ratio {ratio:g}: fast in software WebGL, coarse). "
+                    "Sharp on a GPU: start the monitor without --pixel-ratio.")
+        if self.config.min_fps > 0:
+            return (f"3D view at the browser's own resolution; it drops to {low} x if this page draws fewer than "
+                    f"{self.config.min_fps:g} frames/s (no GPU). Fixed: --pixel-ratio {low}, or --min-fps 0 for sharp always.")
+        return f"3D view at the browser's own resolution (--min-fps 0). Slow (no GPU)? Start with --pixel-ratio {low}."
 
     def _source_text(self) -> str:
         rec = self.recording

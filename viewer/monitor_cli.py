@@ -40,8 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"arm pose update rate [Hz] (default {d.scene_rate_hz:g}; each pose update is 3D frames to draw)")
     parser.add_argument("--window", type=float, default=d.window_s, help=f"time span of the plots [s] (default {d.window_s:g})")
     parser.add_argument("--pixel-ratio", type=float, default=0.0,
-                        help="resolution of the 3D view per CSS pixel (default 0: the browser's own, sharp on a GPU; "
-                             f"{LOW_PIXEL_RATIO:g}: blocky but fast in software WebGL, for a machine without a GPU)")
+                        help="resolution of the 3D view per CSS pixel (default 0: the browser's own, sharp on a GPU, "
+                             f"see --min-fps; {LOW_PIXEL_RATIO:g}: coarse but fast in software WebGL, without a GPU)")
+    parser.add_argument("--min-fps", type=float, default=d.min_fps,
+                        help=f"without --pixel-ratio, a page that draws fewer frames/s than this drops its 3D view to "
+                             f"{LOW_PIXEL_RATIO:g} x resolution and says so (default {d.min_fps:g}; 0: never)")
     parser.add_argument("--mesh-tolerance", type=float, default=1000.0 * d.mesh_tolerance_m, metavar="MM",
                         help=f"draw the arm with meshes simplified to this tolerance [mm] (default {1000.0 * d.mesh_tolerance_m:g}: "
                              "a third of the triangles, edges within a pixel; 0: the model's full meshes)")
@@ -55,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
 
     config = MonitorConfig(host=args.host, port=args.port, allow_update=args.allow_update,
                            rate_hz=args.rate, scene_rate_hz=args.scene_rate, window_s=args.window,
-                           pixel_ratio=args.pixel_ratio or None, environment_map=args.environment_map,
+                           pixel_ratio=args.pixel_ratio or None, min_fps=args.min_fps, environment_map=args.environment_map,
                            mesh_tolerance_m=args.mesh_tolerance / 1000.0 or None)
     monitor = build_monitor(config, replay=args.replay, db=args.db)
     stop = threading.Event()

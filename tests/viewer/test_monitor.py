@@ -508,14 +508,16 @@ def test_monitor_is_sharp_by_default_and_says_so(replay_log):
         monitor.start()
         try:
             assert monitor.url == f"http://127.0.0.1:{monitor.port}/{option}"
-            text = monitor.resolution_md.content
+            text = monitor.resolution_html.content
             if ratio is None:
-                assert "browser's own resolution" in text and "--pixel-ratio 0.3" in text
+                assert "browser's own resolution; it drops to 0.3 x if this page draws fewer than 20 frames/s" in text
             else:
-                assert "0.3 x resolution" in text and "without `--pixel-ratio`" in text
+                assert "0.3 x resolution" in text and "without --pixel-ratio" in text
         finally:
             monitor.stop()
     assert MonitorConfig().pixel_ratio is None
+    with pytest.raises(ParameterError, match="min_fps"):
+        MonitorConfig(min_fps=-1.0)
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -714,7 +716,7 @@ def test_replay_in_browser_draws_the_logged_motion(chromium, replay_log):
 @pytest.mark.browser
 @pytest.mark.slow
 def test_live_demo_in_browser_plots_and_obeys_controls(chromium):
-    monitor = build_monitor(MonitorConfig(port=0, rate_hz=TEST_RATE_HZ))
+    monitor = build_monitor(MonitorConfig(port=0, rate_hz=TEST_RATE_HZ, min_fps=0.0))  # the browser's own, never lowered
     monitor.start()
     port = monitor.port
     try:
@@ -726,7 +728,7 @@ def test_live_demo_in_browser_plots_and_obeys_controls(chromium):
         width, css_width = page.evaluate(CANVAS_WIDTHS)
         dpr = page.evaluate("() => window.devicePixelRatio")
         assert 0.75 * dpr * css_width - 1.0 <= width <= dpr * css_width + 1.0  # whole pixels
-        page.get_by_text("3D view at the browser's own resolution").wait_for(timeout=20000)  # the page says which
+        page.get_by_text("3D view at the browser's own resolution (--min-fps 0)").wait_for(timeout=20000)  # says which
         # The newest absolute sample time: the last point of the hidden clock series.
         last_x = ("(u) => { const r = window.__viserTestpoints && window.__viserTestpoints.uplots"
                   " && window.__viserTestpoints.uplots[u]; if (!r) return null;"
@@ -752,6 +754,29 @@ def test_live_demo_in_browser_plots_and_obeys_controls(chromium):
     finally:
         monitor.stop()
     assert port_is_free(port)
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_page_lowers_its_resolution_below_min_fps_and_says_so(chromium):
+    """A page drawing fewer frames/s than min_fps switches its 3D view to LOW_PIXEL_RATIO
+    and says so. min_fps 1000: no browser draws that many, so the switch must happen
+    (in ~ADAPT_WARMUP_MS + ADAPT_WINDOW_MS); that it does not happen at min_fps 0 is
+    the live test above (the canvas stays at the browser's own size)."""
+    monitor = build_monitor(MonitorConfig(port=0, rate_hz=TEST_RATE_HZ, min_fps=1000.0))
+    monitor.start()
+    try:
+        page, record = browser.open_page(chromium, monitor.url)
+        browser.wait_for_node(page, monitor.arm.node_names["joint_4"])
+        page.get_by_text(f"3D view at {LOW_PIXEL_RATIO:g} x resolution: this page drew").wait_for(timeout=30000)
+        state = page.evaluate("() => window.__servotwinAdapt")
+        assert state["ratio"] == LOW_PIXEL_RATIO and state["fps"] < 1000.0, state
+        width, css_width = page.evaluate(CANVAS_WIDTHS)
+        assert browser.wait_until(lambda: abs(page.evaluate(CANVAS_WIDTHS)[0] - LOW_PIXEL_RATIO * css_width) <= 1.0)
+        assert record.console_errors() == []
+        page.close()
+    finally:
+        monitor.stop()
 
 
 PAGE_LOADS = 6  # the bug hit ~1 load in 4: six clean loads would occur by chance with p = 0.75^6 = 0.18 each run
