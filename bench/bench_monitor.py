@@ -33,8 +33,9 @@ finish it): the arm meshes' triangles, not pixels, were most of a frame.
 Rows: the monitor in its low-resolution mode for software WebGL (``--pixel-ratio``,
 default :data:`viewer.monitor.LOW_PIXEL_RATIO`; every other option its default); the
 monitor at the browser's own resolution, kept there (``min_fps=0``: what a page gets by
-default until it measures its frame rate, see ``MonitorConfig.min_fps``); the monitor as
-this benchmark found it before the
+default until it measures its frame rate, see ``MonitorConfig.min_fps``); with all
+defaults, measured once the page has judged its frame rate (and, here, lowered its
+resolution); the monitor as this benchmark found it before the
 display meshes (pixel ratio 0.35, full meshes, poses at 20 Hz through ViserUrdf's
 update_cfg sent right after the plots, and a render thread that slept a full period after
 each frame's work: ``BEFORE``); and with both arms hidden (no 3D frames).
@@ -172,6 +173,10 @@ def run_monitor(context, seconds: float, rate_hz: float, *, hide_arms: bool = Fa
     try:
         page, record = browser.open_page(context, monitor.url)
         browser.wait_for_node(page, monitor.arm.node_names["joint_4"])
+        if monitor.config.pixel_ratio is None and monitor.config.min_fps > 0:  # measure after the page's choice
+            browser.wait_until(lambda: (page.evaluate("() => window.__servotwinAdapt") or {}).get("fps") is not None,
+                               timeout_s=30)
+            print(f"the page's choice: {page.evaluate('() => window.__servotwinAdapt')}")
         time.sleep(2.0)  # let the first backlog drain
         t0 = time.perf_counter()
         frames0 = monitor.frames_sent
@@ -318,6 +323,7 @@ def main() -> None:
         base = run_baseline(context, args.seconds, args.rate)
         mon, server_hz = run_monitor(context, args.seconds, args.rate, **config)
         own, _ = run_monitor(context, args.seconds, args.rate, min_fps=0.0)
+        adaptive, _ = run_monitor(context, args.seconds, defaults.rate_hz)
         before, before_server_hz = run_monitor(context, args.seconds, args.rate, render_loop=period_after_work_loop, **BEFORE)
         hidden, _ = run_monitor(context, args.seconds, args.rate, hide_arms=True, **config)
         costs = None if args.no_draw_costs else (draw_costs(context, **config), draw_costs(context, **BEFORE))
@@ -327,6 +333,7 @@ def main() -> None:
     rows = (("baseline (bare viser uPlot)", base),
             (f"monitor (dpr {args.pixel_ratio or 'own'}, {tol}, poses {args.scene_rate:g} Hz)", mon),
             ("monitor, the browser's own dpr (min_fps 0)", own),
+            ("monitor, all defaults (after the page's choice)", adaptive),
             ("before (dpr 0.35, full meshes, 20 Hz, old loop)", before), ("monitor, both arms hidden", hidden))  # fmt: skip
     for name, f in rows:
         print(f"{name:48s} {f['rate_hz']:9.1f} {f['p50_ms']:9.1f} {f['p95_ms']:9.1f} {f['max_ms']:9.1f} {f['n']:7d}"
