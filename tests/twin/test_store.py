@@ -241,3 +241,72 @@ def test_events_filter_by_kind_and_after_id(tmp_path):
         assert [e["payload"]["i"] for e in st.events(rid, kinds=("a",))] == [0, 2]
         assert [e["id"] for e in st.events(rid, after_id=ids[1])] == ids[2:]
         assert [e["kind"] for e in st.events(rid, after_id=ids[0], kinds=("a", "c"))] == ["a", "c"]
+
+
+# A command that only reads a store opens it with create=False: a missing or unusable
+# store is one StoreError and nothing appears on disk.
+READER_URLS = [
+    pytest.param("sqlite:///{tmp}/NEW.sqlite", id="missing-sqlite-url"),
+    pytest.param("{tmp}/NEW.sqlite", id="missing-sqlite-path"),
+    pytest.param("::::", id="colons"),
+    pytest.param("sqlite://", id="in-memory"),
+    pytest.param("postgresql://h:abc/x", id="bad-port"),
+    pytest.param("postgresql+psycopg://root@127.0.0.1:1/x", id="dead-server"),
+]
+
+
+@pytest.mark.parametrize("url", READER_URLS)
+def test_reader_never_creates_a_store(url, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # "::::" is a relative file name
+    with pytest.raises(StoreError) as info:
+        Store(url.format(tmp=tmp_path), create=False, connect_timeout=2)
+    assert "\n" not in str(info.value)
+    assert list(tmp_path.iterdir()) == []  # no file, no -wal / -shm
+
+
+def test_reader_opens_an_existing_store_and_changes_no_file(tmp_path):
+    path = tmp_path / "s.sqlite"
+    with Store(path) as writer:
+        run = writer.create_run("a", "recorded")
+    empty = tmp_path / "empty.sqlite"
+    empty.write_bytes(b"")  # SQLite reads a 0-byte file as an empty database
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    with Store(path, create=False) as reader:
+        assert [r["id"] for r in reader.runs()] == [run]
+    with pytest.raises(StoreError, match="holds no servotwin store"):
+        Store(empty, create=False)
+    with pytest.raises(StoreError, match="holds no servotwin store"):
+        Store(path, prefix="other_", create=False)  # the tables of another prefix are absent
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # no byte changed, nothing added
+
+
+@pytest.mark.parametrize("command", [
+    pytest.param(["monitor", "--replay", "1", "--port", "0"], id="monitor-replay"),
+    pytest.param(["monitor", "--port", "0"], id="monitor-follow"),
+    pytest.param(["report", "1", "--no-render", "--out", "{tmp}/rep"], id="report"),
+])
+@pytest.mark.parametrize("url", READER_URLS)
+def test_store_reading_commands_exit_2_and_create_nothing(command, url, tmp_path, monkeypatch, capsys):
+    """Every command that only reads a store: exit 2, one line on stderr, no traceback, nothing on disk."""
+    from servotwin.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    argv = [a.format(tmp=tmp_path) for a in command] + ["--db", url.format(tmp=tmp_path)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err and "error:" in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_reader_opens_only_a_store_that_exists(store, store_url):
+    """On every backend: this prefix's tables are found, another prefix's are not (and stay absent)."""
+    url, prefix = store_url
+    run = store.create_run("a", "recorded")
+    with Store(url, prefix=prefix, create=False) as reader:
+        assert [r["id"] for r in reader.runs()] == [run]
+    other = f"x{uuid.uuid4().hex[:10]}_"
+    with pytest.raises(StoreError, match="holds no servotwin store"):
+        Store(url, prefix=other, create=False)
+    import sqlalchemy as sa
+
+    assert not any(name.startswith(other) for name in sa.inspect(store.engine).get_table_names())
