@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "standin": ("twin.standin_cli", "Run the physical stand-in (plays the real robot)."),
     "monitor": ("viewer.monitor_cli", "Open the browser 3D monitor (viser)."),
     "report": ("viewer.report_cli", "Write a self-contained HTML report."),
+    "doctor": ("servotwin.doctor", "Show what this machine has for servotwin; --install the rest."),
 }
 
 

@@ -150,6 +150,7 @@ def test_07_store_and_log(tmp_path):
     assert gains[0]["time"] <= gains[1]["time"]
 
 
+@pytest.mark.requires_system("gl")
 @pytest.mark.slow
 def test_02_report(tmp_path):
     ok(run_example("02_report.py", tmp_path))

@@ -76,7 +76,9 @@ def probe_gl_backend(backend: str, env: dict[str, str] | None = None) -> str | N
         return f"no answer within {PROBE_TIMEOUT_S:g} s"
     if done.returncode == 0:
         return None
-    lines = [ln for ln in done.stderr.strip().splitlines() if ln.strip()]
+    # the error itself, not what a half-made context's __del__ prints after it
+    stderr = done.stderr.split("Exception ignored in")[0]
+    lines = [ln for ln in stderr.strip().splitlines() if ln.strip()]
     return lines[-1] if lines else f"exit status {done.returncode}"
 
 

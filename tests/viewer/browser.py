@@ -4,7 +4,9 @@ Launches the system's Debian Chromium headless (never ``playwright install``: do
 fail on this machine) with WebGL on SwiftShader, a fresh profile per browser, every
 network request and console message recorded, so a test can prove that the page drew
 the scene, that nothing outside 127.0.0.1 / localhost was contacted and that the page
-logged no error.
+logged no error. The executable is ``SERVOTWIN_CHROMIUM`` (default /usr/bin/chromium,
+Debian ``chromium``; :func:`servotwin.doctor.chromium_path`); tests marked ``browser`` are
+skipped (failed with CI=true) when it is missing (tests/system.py).
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
-CHROMIUM = "/usr/bin/chromium"
+from servotwin.doctor import chromium_path
+
 CHROMIUM_ARGS = (
     "--headless",
     "--no-sandbox",
@@ -69,7 +72,7 @@ def chromium(width: int = 1280, height: int = 800) -> Iterator[object]:
     with tempfile.TemporaryDirectory(prefix="servotwin-chromium-") as profile, sync_playwright() as pw:
         context = pw.chromium.launch_persistent_context(
             profile,
-            executable_path=CHROMIUM,
+            executable_path=chromium_path(),
             headless=True,
             args=list(CHROMIUM_ARGS),
             viewport={"width": width, "height": height},

@@ -39,6 +39,7 @@ def test_key_frames_follow_the_path_not_the_clock():
     assert list(key_frame_indices(np.zeros((2, 6)), 6)) == [0, 1]  # never more frames than samples
 
 
+@pytest.mark.requires_system("gl")
 def test_render_is_not_blank_deterministic_and_moves(renderer):
     home = renderer.home[:6]
     a = renderer.render(home)
@@ -55,6 +56,7 @@ def test_render_is_not_blank_deterministic_and_moves(renderer):
     assert np.mean(np.any(a != b, axis=2)) > 0.005  # the arm covers >0.5 % of the image and moved
 
 
+@pytest.mark.requires_system("gl")
 def test_ghost_is_drawn_translucent_over_the_arm(renderer):
     home = renderer.home[:6]
     plain = renderer.render(home)
@@ -68,6 +70,7 @@ def test_ghost_is_drawn_translucent_over_the_arm(renderer):
     assert np.abs(renderer.render(home).astype(int) - plain).max() <= 3  # the ghost does not stay in the scene
 
 
+@pytest.mark.requires_system("gl")
 def test_key_frames_carry_time_pose_and_ghost(renderer):
     t = np.linspace(0.0, 1.0, 50)
     q = np.tile(renderer.home[:6], (50, 1))
@@ -105,6 +108,7 @@ def _broken_egl_env() -> dict:
     return env
 
 
+@pytest.mark.requires_system("egl", "osmesa")
 @pytest.mark.slow
 def test_backend_probe_falls_back_to_osmesa_and_names_packages():
     assert probe_gl_backend("egl") is None  # this machine has Mesa EGL
@@ -119,6 +123,7 @@ def test_backend_probe_falls_back_to_osmesa_and_names_packages():
     assert select_gl_backend(env=kept) == "egl" and kept["PYOPENGL_PLATFORM"] == "egl"  # user's choice kept
 
 
+@pytest.mark.requires_system("osmesa", "gl")
 @pytest.mark.slow
 def test_osmesa_renders_the_same_arm(tmp_path):
     npy = tmp_path / "osmesa.npy"

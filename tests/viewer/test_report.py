@@ -224,6 +224,7 @@ def test_match_report_end_to_end(work, sim_log):
     _check_numbers(page, data, req + ["validation.rms", "train.rms"])
 
 
+@pytest.mark.requires_system("gl")
 @pytest.mark.slow
 def test_diagnose_report_with_renders(work, arm_log):
     dj = work / "diag.json"
@@ -242,6 +243,7 @@ def test_diagnose_report_with_renders(work, arm_log):
     _check_numbers(page, data, req)
 
 
+@pytest.mark.requires_system("gl")
 @pytest.mark.slow
 def test_stored_run_report_draws_the_twin_ghost(work, arm_log):
     from twin.axislog import read_axis_log
@@ -282,6 +284,7 @@ def _run_demo(out: Path, json_out: Path) -> None:
     assert json_out.is_file()
 
 
+@pytest.mark.requires_system("gl", "chromium")  # renders, --pdf
 @pytest.mark.slow
 def test_demo_report_end_to_end(work):
     dj = work / "demo.json"
