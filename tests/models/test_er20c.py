@@ -1,15 +1,17 @@
 """The ER20C-like arm: it compiles and steps cleanly, MuJoCo and the URDF agree,
-gravity torques are plausible, the files regenerate byte for byte, bad files fail clearly."""
+gravity torques are plausible, the files regenerate (meshes by geometry), bad files fail clearly."""
 
 from __future__ import annotations
 
 import math
+import re
 import shutil
 from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
+import trimesh
 
 import models
 from models import build
@@ -199,15 +201,70 @@ def test_model_folder_is_complete():
     assert max(sizes) < 300_000 and sum(sizes) < 3_000_000
 
 
+NUMBER = re.compile(r"-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?")
+
+
+def _surface_distance(points: np.ndarray, mesh: trimesh.Trimesh) -> np.ndarray:
+    """Distance of each point to the nearest triangle of ``mesh`` (brute force) [m]."""
+    tri = np.asarray(mesh.triangles)
+    out = np.empty(len(points))
+    for i in range(0, len(points), 64):
+        p = points[i:i + 64]
+        near = trimesh.triangles.closest_point(np.tile(tri, (len(p), 1, 1)), np.repeat(p, len(tri), axis=0))
+        out[i:i + 64] = np.linalg.norm(near - np.repeat(p, len(tri), axis=0), axis=1).reshape(len(p), -1).min(axis=1)
+    return out
+
+
+def _assert_same_geometry(committed: Path, generated: Path) -> None:
+    """The two STL files are the same solid, however it is triangulated."""
+    a, b = trimesh.load(committed), trimesh.load(generated)
+    name = committed.name
+    # closed solids with the topology of a sphere: the union of overlapping primitives
+    assert a.is_watertight and b.is_watertight and a.euler_number == b.euler_number == 2, name
+    # manifold3d versions split coplanar regions into different triangles: measured up to
+    # 12 % apart (link_3: 1068 committed, 1196 from manifold3d 4.0.0); the count only has
+    # to stay in the same range (a shape change or a finer tessellation moves it far more)
+    assert abs(len(b.faces) - len(a.faces)) <= 0.25 * len(a.faces), (name, len(a.faces), len(b.faces))
+    # build.canonical rounds every vertex to 1e-7 m, so a re-triangulated surface moves
+    # by ~1e-7 m (measured <= 1e-7 m, volumes <= 2.3e-8 relative); 1e-6 m / 1e-6 relative
+    # is 10x that and far below the model's millimetre features
+    assert b.volume == pytest.approx(a.volume, rel=1e-6), name
+    assert b.area == pytest.approx(a.area, rel=1e-6), name
+    assert np.abs(b.bounds - a.bounds).max() <= 1e-6, name
+    assert np.abs(b.center_mass - a.center_mass).max() <= 1e-6, name
+    # every vertex of each lies on the other's surface (both ways: nothing added, nothing lost)
+    assert _surface_distance(b.vertices, a).max() <= 1e-6, name
+    assert _surface_distance(a.vertices, b).max() <= 1e-6, name
+
+
+def _assert_same_numbers(committed: Path, generated: Path) -> None:
+    """Same text but for the numbers; the numbers within tolerance."""
+    old, new = committed.read_text(encoding="utf-8"), generated.read_text(encoding="utf-8")
+    assert NUMBER.split(old) == NUMBER.split(new), f"{committed} differs from what params.toml generates"
+    x = np.array([float(v) for v in NUMBER.findall(old)])
+    y = np.array([float(v) for v in NUMBER.findall(new)])
+    # the inertials integrate the mesh, so they follow its triangulation: measured <= 2e-8
+    # relative; they are written to 9 decimals (near-zero products of inertia move by one
+    # step, 1e-9). 1e-6 relative / 1e-8 absolute [m, kg, kg m^2] is far above that and far
+    # below any change of params.toml worth making
+    bad = ~np.isclose(y, x, rtol=1e-6, atol=1e-8)
+    assert not bad.any(), f"{committed}: numbers {x[bad][:5]} now {y[bad][:5]}; run `python -m models.build`"
+
+
 def test_regenerated_files_equal_the_committed_ones(tmp_path):
+    """What ``python -m models.build`` makes today equals the committed files: the scene
+    byte for byte; the MJCF / URDF but for mesh-derived inertials within tolerance; the
+    meshes by geometry (trimesh / manifold3d versions triangulate the same solid
+    differently, so their bytes are not stable across versions)."""
     assert build.main(["--out", str(tmp_path)]) == 0  # the `python -m models.build` entry
-    written = [tmp_path / "assets" / f"{link}.stl" for link in build.LINKS] + [
-        tmp_path / name for name in ("er20c.xml", "scene.xml", "er20c.urdf")]
-    assert len(written) == len(build.LINKS) + 3
-    for path in written:
-        committed = models.ER20C_DIR / path.relative_to(tmp_path)
-        assert committed.read_bytes() == path.read_bytes(), (
-            f"{committed} differs from what params.toml generates; run `python -m models.build`")
+    committed = models.ER20C_DIR
+    assert (committed / "scene.xml").read_bytes() == (tmp_path / "scene.xml").read_bytes()
+    for name in ("er20c.xml", "er20c.urdf"):
+        _assert_same_numbers(committed / name, tmp_path / name)
+    stls = sorted(p.name for p in (tmp_path / "assets").glob("*.stl"))
+    assert stls == sorted(f"{link}.stl" for link in build.LINKS)
+    for name in stls:
+        _assert_same_geometry(committed / "assets" / name, tmp_path / "assets" / name)
 
 
 def _copy_model(tmp_path: Path) -> Path:
