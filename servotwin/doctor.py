@@ -90,6 +90,12 @@ def _last_line(text: str, default: str) -> str:
     return lines[-1] if lines else default
 
 
+def _short_error(err: str) -> str:
+    """An error line without its exception's module path (``OpenGL.error.X: m`` -> ``X: m``)."""
+    kind, sep, message = err.partition(": ")
+    return kind.rsplit(".", 1)[-1] + sep + message if sep and " " not in kind else err
+
+
 def _version(dist: str) -> str | None:
     try:
         return importlib.metadata.version(dist)
@@ -136,7 +142,7 @@ def gl_checks(backends: tuple[str, ...] | None = None) -> list[Check]:
     checks = []
     for backend in GL_BACKENDS if backends is None else backends:
         err = probe_gl_backend(backend)
-        detail = "works" + (" (MUJOCO_GL)" if backend == in_use else "") if err is None else err
+        detail = "works" + (" (MUJOCO_GL)" if backend == in_use else "") if err is None else _short_error(err)
         checks.append(Check(SECTIONS[1], names[backend], err is None, detail,
                             apt=tuple(DEBIAN_PACKAGES[backend].split())))
     return checks
@@ -155,7 +161,8 @@ def chromium_check(path: str | None = None) -> Check:
     if done.returncode != 0:
         return Check(SECTIONS[2], "Chromium", False, f"{path}: {_last_line(done.stderr, 'fails')}",
                      apt=("chromium",))
-    return Check(SECTIONS[2], "Chromium", True, f"{path}, {_last_line(done.stdout, '?')}", apt=("chromium",))
+    version = _last_line(done.stdout, "?").split(" built on")[0]  # "Chromium 156.0.8078.149 built on Debian ..."
+    return Check(SECTIONS[2], "Chromium", True, f"{path}, {version}", apt=("chromium",))
 
 
 def _port_open(host: str, port: int) -> bool:
