@@ -39,7 +39,8 @@ def _inner_pytest(tmp_path: Path, ci: bool) -> tuple[int, dict[str, tuple[str, s
     for case in ET.parse(xml).getroot().iter("testcase"):
         kids = [k for k in case if k.tag in ("skipped", "failure", "error")]
         # the element's text is the whole reason (its message attribute is shortened)
-        outcomes[case.get("name")] = (kids[0].tag, (kids[0].text or "").strip()) if kids else ("passed", "")
+        name = f"{case.get('classname').rsplit('.', 1)[-1]}::{case.get('name')}"
+        outcomes[name] = (kids[0].tag, (kids[0].text or "").strip()) if kids else ("passed", "")
     return done.returncode, outcomes, done.stdout + done.stderr
 
 
@@ -47,9 +48,11 @@ def _inner_pytest(tmp_path: Path, ci: bool) -> tuple[int, dict[str, tuple[str, s
 @pytest.mark.parametrize("ci", [False, True], ids=["no-ci", "ci"])
 def test_missing_system_package_skips_outside_ci_and_fails_in_ci(tmp_path, ci):
     rc, outcomes, output = _inner_pytest(tmp_path, ci)
-    # the three browser tests of the monitor, the renders, the report with renders and PDF
-    for name in ("test_replay_in_browser_draws_the_logged_motion", "test_render_is_not_blank_deterministic_and_moves",
-                 "test_osmesa_renders_the_same_arm", "test_demo_report_end_to_end"):
+    # the monitor's browser tests, the renders, the OSMesa test, the report with renders and PDF
+    monitor = [name for name in outcomes if name.startswith("test_monitor::")]
+    assert len(monitor) >= 3, output[-2000:]
+    for name in ("test_render::test_render_is_not_blank_deterministic_and_moves",
+                 "test_render::test_osmesa_renders_the_same_arm", "test_report::test_demo_report_end_to_end"):
         assert name in outcomes, output[-2000:]
     expected = "error" if ci else "skipped"  # CI: pytest.fail in the setup hook, before any fixture
     assert {kind for kind, _ in outcomes.values()} == {expected}, outcomes
@@ -58,9 +61,9 @@ def test_missing_system_package_skips_outside_ci_and_fails_in_ci(tmp_path, ci):
         assert "\n" not in message.strip(), (name, message)  # ONE line
         assert "apt-get install -y " in message and "servotwin doctor --install" in message, (name, message)
         assert ("CI=true, so not skipped" in message) == ci, (name, message)
-    browser = outcomes["test_replay_in_browser_draws_the_logged_motion"][1]
-    assert str(tmp_path / "no-chromium") in browser and "apt-get install -y chromium" in browser
-    render = outcomes["test_render_is_not_blank_deterministic_and_moves"][1]
+    for name in monitor:
+        assert str(tmp_path / "no-chromium") in outcomes[name][1] and "apt-get install -y chromium" in outcomes[name][1]
+    render = outcomes["test_render::test_render_is_not_blank_deterministic_and_moves"][1]
     assert "EGL" in render and "apt-get install -y libegl1 libgl1-mesa-dri" in render
-    both = outcomes["test_demo_report_end_to_end"][1]
+    both = outcomes["test_report::test_demo_report_end_to_end"][1]
     assert "chromium" in both and "libegl1" in both  # every missing need of a test, in one line
