@@ -94,6 +94,7 @@ from tuning.flexibility import J_RATIO, RHO_BOUNDS, ZETA_BOUNDS, flexibility_evi
 from tuning.play import play_basis, play_evidence
 from tuning.inverse_model import InverseFit, TorqueTerm, _intervals, filtered_motion, fit_inverse
 from tuning.regimes import RegimeThresholds, classify_regimes, gap_by_frequency, gap_by_position, gap_by_regime
+from tuning.windows import WindowRule, choose_windows
 from twin.axislog import AxisLog
 from twin.effects import EFFECT_NAMES, G, delay_signal, effect_torque, saturate_signal
 from twin.errors import DataError, LogFormatError, ParameterError
@@ -205,6 +206,8 @@ class GapDiagnosis:
     """The answer (see ``shared/spec/gap-report.md``); :meth:`to_dict` gives the JSON.
 
     Arrays (``t``, residuals, regime labels) are kept for plots; they are not in the JSON.
+    ``window``: the windows a big log was diagnosed on (``tuning.windows``), None when the
+    whole log was used.
     """
 
     log: str
@@ -229,6 +232,7 @@ class GapDiagnosis:
     residual_after: np.ndarray = field(repr=False, default=None)
     regimes: object = field(repr=False, default=None)
     dt: float = 0.0
+    window: dict | None = None
 
     def to_dict(self) -> dict:
         """The ``gap-diagnosis/1`` JSON object (no NaN: None, with a note)."""
@@ -238,7 +242,7 @@ class GapDiagnosis:
              "candidates": [c.as_dict() for c in self.candidates], "selected": list(self.selected),
              "final": self.final, "by_position": self.by_position, "by_frequency": self.by_frequency,
              "by_frequency_after": self.by_frequency_after, "rounds": self.rounds, "matched": self.matched,
-             "stationarity": self.stationarity}
+             "stationarity": self.stationarity, "window": self.window}
         d = _finite(d, notes, "")
         d["notes"] = notes
         return d
@@ -1911,7 +1915,8 @@ def _try(effect, ctx, ev, selected, current: _Scored, rule: SignificanceRule, no
 def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Generator,
              candidates: Sequence[str] = EFFECT_NAMES, rule: SignificanceRule | None = None,
              holdout: float = DEFAULT_HOLDOUT, thresholds: RegimeThresholds | None = None,
-             max_effects: int = 3, particles: int = 20, iterations: int = 15, band: float = 1 / 20) -> GapDiagnosis:
+             max_effects: int = 3, particles: int = 20, iterations: int = 15, band: float = 1 / 20,
+             window_rule: WindowRule | None = WindowRule()) -> GapDiagnosis:
     """Diagnose the sim-to-real gap of an axis log (module docstring).
 
     Args:
@@ -1930,6 +1935,10 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
             fs / 20 is the inverse model's; a wider band shows more of cogging and
             flexibility but also the current loop's own dynamics (false alarms measured
             at fs / 8 on the benchmark's effect-free logs).
+        window_rule: Big logs (more than ``max_rows`` samples, the log or ``validate``)
+            are diagnosed on the most informative window of the training part and of the
+            held-out part (``tuning.windows``; a note and ``window`` say which); None uses
+            every sample.
 
     Returns:
         GapDiagnosis (``to_dict()`` is the ``gap-diagnosis/1`` JSON).
@@ -1952,13 +1961,21 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
         check_suitable(validate, "validation log")
         train, held = log, validate
         validation = f"separate log {validate.path}" if validate.path is not None else "separate validation log"
+    # a time split: each part's replays continue from the part before it
+    warmups = {"train": held if held_first else None, "held": None if held_first else train} \
+        if validate is None else {}
+    windows = choose_windows(train, held, window_rule, holdout if validate is None else None)
+    if windows is not None:  # each part's window, its replays continued from its lead-in
+        w, wh = windows.train, windows.held
+        warmups = {"train": train.rows(w.lead_start, w.start) if w.lead else None,
+                   "held": held.rows(wh.lead_start, wh.start) if wh.lead else None}
+        train, held = train.rows(w.start, w.stop), held.rows(wh.start, wh.stop)
+        notes.append(windows.message)
+        validation += f"; windowed: held-out t = {wh.t0:.6g} .. {wh.t1:.6g} s, fitted on t = {w.t0:.6g} .. {w.t1:.6g} s"
 
     dt_log = float(np.median(np.diff(train.t)))
     fc = band / dt_log  # the band the gap is measured in: default fs / 20 (the inverse model's)
     orig_train, orig_held = train, held
-    # a time split: each part's replays continue from the part before it
-    warmups = {"train": held if held_first else None, "held": None if held_first else train} \
-        if validate is None else {}
     loop, why = command_loop(train)
     loop_h = command_loop(held)[0] if loop is not None else None
     loop_design = loop  # datasheet R, L (L sets the current loop's design bandwidth)
@@ -2089,7 +2106,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
                           "min_reduction_voltage_delay": rule.min_reduction_voltage_delay,
                           "alpha": rule.alpha, "require_ci": rule.require_ci}},
         notes=notes, stationarity=stationarity, t=s_held.t, pos=s_held.pos, residual_before=r0, residual_after=r1,
-        regimes=split, dt=ctx.dt)
+        regimes=split, dt=ctx.dt, window=None if windows is None else windows.as_dict())
 
 
 # --------------------------------------------------------------------------- output

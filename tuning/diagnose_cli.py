@@ -12,7 +12,11 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("log", help="axis log (NAME.csv with NAME.json beside it, axis-log/1)")
+    from tuning.windows import MAX_ROWS
+
+    parser.add_argument("log", help="axis log (NAME.csv with NAME.json beside it, axis-log/1); a log of more than "
+                        f"{MAX_ROWS:,} samples is diagnosed on its most informative windows (printed; docs/data.md, "
+                        "Big logs)")
     parser.add_argument("--validate", metavar="OTHER.csv", default=None,
                         help="held-out log of the same axis (default: hold out the end of LOG)")
     parser.add_argument("--holdout", type=float, default=0.3,

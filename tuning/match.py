@@ -58,7 +58,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
@@ -71,6 +71,7 @@ from twin.plants import Plant, get_plant
 from tuning.inverse_model import fit_inverse
 from tuning.pso import pso
 from tuning.space import Param, ParamSpace
+from tuning.windows import WindowRule, choose_windows
 
 __all__ = ["MatchResult", "match_log", "save_result", "METHODS", "PHYSICAL_PARAMS", "COEFF_PARAMS", "effective_samples", "prepare_replay",
            "ReplayInput"]
@@ -101,6 +102,8 @@ class MatchResult:
         channel: Channel of train / validation (``speed`` [rad/s], ``i_q`` [A], ``effort``).
         nominal: Starting values used (for the matched parameters).
         notes: What the caller should know.
+        window: The windows a big log was matched and scored on
+            (``tuning.windows.Windows.as_dict``), None when the whole log was used.
     """
 
     params: dict[str, float]
@@ -114,6 +117,7 @@ class MatchResult:
     channel: str
     nominal: dict[str, float] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    window: dict | None = None
 
     def to_json(self, log_path: str | None = None) -> dict:
         """The ``match/1`` JSON document (no NaN: null, with a note)."""
@@ -151,6 +155,7 @@ class MatchResult:
             "method": self.method,
             "history": [num(v, "history") for v in self.history],
             "log": None if log_path is None else str(log_path),
+            "window": self.window,
             "notes": notes,
         }
 
@@ -303,11 +308,12 @@ class _Replay:
     u_q: np.ndarray | None     # [Tr] logged voltage command [V]
     gains: np.ndarray          # [6]
     scale: float               # plant speed unit per rad/s
+    skip: int = 0              # first rows replayed but not scored (a window's lead-in)
 
     def truncated(self, n_rows: int) -> "_Replay":
         cut = (lambda x: None if x is None else x[:n_rows])
         return _Replay(self.ref[: n_rows * self.stride], self.dt, self.stride, self.speed[:n_rows],
-                       cut(self.i_q), cut(self.u_q), self.gains, self.scale)
+                       cut(self.i_q), cut(self.u_q), self.gains, self.scale, self.skip)
 
 
 def _replay(log, speed_scale: float) -> _Replay:
@@ -346,11 +352,12 @@ def _replay(log, speed_scale: float) -> _Replay:
 
 
 def _channels(rp: _Replay) -> list[tuple[str, np.ndarray, float]]:
-    """(name, measured series, normalizing energy) of every channel the replay compares."""
-    out = [("speed", rp.speed, float(np.sum(rp.speed ** 2)) or 1.0)]
-    for name, series in (("i_q", rp.i_q), ("u_q", rp.u_q)):
+    """(name, measured series, normalizing energy) of every channel the replay compares
+    (energy over the scored rows, after ``skip``)."""
+    out = []
+    for name, series in (("speed", rp.speed), ("i_q", rp.i_q), ("u_q", rp.u_q)):
         if series is not None:
-            out.append((name, series, float(np.sum(series ** 2)) or 1.0))
+            out.append((name, series, float(np.sum(series[rp.skip:] ** 2)) or 1.0))
     return out
 
 
@@ -363,8 +370,9 @@ def _residuals(model: _Model, rp: _Replay, values: np.ndarray) -> np.ndarray:
     """
     out = closed_loop_batch(model.coeffs(values), rp.gains, rp.ref, rp.dt, stride=rp.stride)
     sims = {"speed": out.speed, "i_q": out.i_q, "u_q": out.u_q}
-    r = np.concatenate([(sims[name] - target[None, :]) / math.sqrt(norm) for name, target, norm in _channels(rp)],
-                       axis=1)
+    k = rp.skip
+    r = np.concatenate([(sims[name][:, k:] - target[None, k:]) / math.sqrt(norm)
+                        for name, target, norm in _channels(rp)], axis=1)
     r[out.diverged] = 1e3
     return r
 
@@ -374,7 +382,8 @@ def _swarm_cost(model: _Model, rp: _Replay) -> Callable[[np.ndarray], np.ndarray
 
     One ``tracking_cost_batch`` pass over all channels: weight 1 / (energy h) turns its
     trapezoid integral [unit^2 s] into the sum over samples of :func:`_residuals` (end
-    samples at half weight).
+    samples at half weight; a window's lead-in rows are included: the global stage only
+    looks for the basin).
     """
     chans = _channels(rp)
     names = tuple(name for name, _, _ in chans)
@@ -472,7 +481,7 @@ def match_log(log, *, validate=None, params: Sequence[str] | None = None, method
               span: float = 100.0, particles: int = 40, iterations: int = 50,
               rng: np.random.Generator, callback=None, split: float = 0.7, extra: Sequence[Any] = (),
               global_search: bool = True, global_window_s: float | None = 1.0, store=None,
-              run_id: Any = None) -> MatchResult:
+              run_id: Any = None, window_rule: WindowRule | None = WindowRule()) -> MatchResult:
     """Match the twin's drive parameters to a recorded axis log.
 
     Args:
@@ -501,6 +510,9 @@ def match_log(log, *, validate=None, params: Sequence[str] | None = None, method
             growing with the log's length.
         store: Optional ``twin.store.Store`` to save the result as a parameter set.
         run_id: Run the parameter set belongs to (with ``store``).
+        window_rule: Big logs (more than ``max_rows`` samples, the log or ``validate``)
+            are fitted and scored on their most informative windows (``tuning.windows``;
+            the result's ``window`` and first note say which); None uses every sample.
 
     Returns:
         MatchResult.
@@ -522,11 +534,15 @@ def match_log(log, *, validate=None, params: Sequence[str] | None = None, method
     nominal = dict(nominal or {})
     if method == "auto":
         method = "closed_loop" if meta.get("controller") and "vel_ref" in log.columns else "inverse"
+    windows = choose_windows(log, validate, window_rule, None if validate is not None else 1.0 - split)
     if method == "inverse":
-        result = _match_inverse(log, validate, params, split, extra, rng, callback, particles, iterations)
+        result = _match_inverse(log, validate, params, split, extra, rng, callback, particles, iterations, windows)
     else:
         result = _match_closed_loop(log, validate, params, plant, nominal, span, particles, iterations, rng,
-                                    callback, split, where, global_search, global_window_s)
+                                    callback, split, where, global_search, global_window_s, windows)
+    if windows is not None:
+        result = MatchResult(**{**result.__dict__, "window": windows.as_dict(),
+                                "notes": (windows.message, *result.notes)})
     result = MatchResult(**{**result.__dict__, "wall_s": time.perf_counter() - t0})
     if store is not None:
         save_result(store, run_id, result, where)
@@ -534,7 +550,7 @@ def match_log(log, *, validate=None, params: Sequence[str] | None = None, method
 
 
 def _match_closed_loop(log, validate, params, plant, nominal, span, particles, iterations, rng, callback,
-                       split, where, global_search, global_window_s) -> MatchResult:
+                       split, where, global_search, global_window_s, windows=None) -> MatchResult:
     notes: list[str] = []
     coeff_plant = plant is not None and plant.motor is None
     meta = dict(getattr(log, "meta", {}) or {})
@@ -556,7 +572,10 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
         if bad:
             raise ParameterError(f"unknown parameter(s) {', '.join(bad)}; valid: {', '.join(PHYSICAL_PARAMS)}")
         # nominal values from the training part only (nothing of the held-out part leaks in)
-        base, more = _nominal_physical(log if validate is not None else log.split(split)[0], plant, nominal)
+        train_log = log if validate is not None else log.split(split)[0]
+        if windows is not None:
+            train_log = log.rows(windows.train.start, windows.train.stop)
+        base, more = _nominal_physical(train_log, plant, nominal)
         notes += more
         lacking = [k for k in PHYSICAL_PARAMS if k not in base]
         if lacking:
@@ -567,32 +586,42 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
         if not model.base.get(k, 0) > 0:
             raise ParameterError(f"nominal {k} = {model.base.get(k)!r} must be > 0 for log-scaled bounds")
     scale = 60.0 / (2 * math.pi) if model.speed_unit == "rpm" else 1.0
-    full = _replay(log, scale)
-    if np.mean(np.abs(full.speed[:5])) > 0.05 * (np.max(np.abs(full.speed)) or 1.0):
-        notes.append("the log does not start at rest; the replay starts from zero state")
     space = ParamSpace(Param(k, model.base[k] / span, model.base[k] * span, log=True, value=model.base[k])
                        for k in names)
-    n_rows = full.speed.size
-    if validate is None:
-        n_train = int(round(split * n_rows))
-        if n_train < 20 or n_rows - n_train < 20:
-            raise DataError(f"{where}: {n_rows} samples are too few for a {split:.0%} time split")
-        train = full.truncated(n_train)
-    else:
-        train = full
+    if windows is None:
+        full = _replay(log, scale)
+        if np.mean(np.abs(full.speed[:5])) > 0.05 * (np.max(np.abs(full.speed)) or 1.0):
+            notes.append("the log does not start at rest; the replay starts from zero state")
+        n_rows = full.speed.size
+        if validate is None:
+            n_train = int(round(split * n_rows))
+            if n_train < 20 or n_rows - n_train < 20:
+                raise DataError(f"{where}: {n_rows} samples are too few for a {split:.0%} time split")
+            train = full.truncated(n_train)
+        else:
+            train = full
+    else:  # each window replayed over its lead-in first, scored after it
+        w, wh = windows.train, windows.held
+        train = replace(_replay(log.rows(w.lead_start, w.stop), scale), skip=w.lead)
+        held_log = log if validate is None else validate
+        held = replace(_replay(held_log.rows(wh.lead_start, wh.stop), scale), skip=wh.lead)
     window = train
     if global_window_s is not None:
         rows = int(round(global_window_s / (train.dt * train.stride)))
-        if 20 <= rows < train.speed.size:
-            window = train.truncated(rows)
+        if 20 <= rows < train.speed.size - train.skip:
+            window = train.truncated(train.skip + rows)
     values, jac, history, more = _closed_loop(train, window, model, space, particles=particles,
                                               iterations=iterations, rng=rng, callback=callback,
                                               global_search=global_search)
     notes += more
     resid = _residuals(model, train, values[None, :])[0]
     ci = _log_intervals(values, jac, resid, names)
-    train_m = _replay_error(model, train, values[None, :], slice(None))
-    if validate is None:
+    train_m = _replay_error(model, train, values[None, :], slice(train.skip, None))
+    if windows is not None:
+        val_m = _replay_error(model, held, values[None, :], slice(held.skip, None))
+        notes.append("held-out: " + ("the held-out window of the time split" if validate is None
+                                     else "the window of the validation log") + ", replayed over its lead-in first")
+    elif validate is None:
         val_m = _replay_error(model, full, values[None, :], slice(train.speed.size, None))
         notes.append(f"held-out: time split, fit on the first {split:.0%} of the samples, "
                      "gap on the rest (replayed from rest over the whole log)")
@@ -604,9 +633,14 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
                        {k: model.base[k] for k in names}, tuple(notes))
 
 
-def _match_inverse(log, validate, params, split, extra, rng, callback, particles, iterations) -> MatchResult:
+def _match_inverse(log, validate, params, split, extra, rng, callback, particles, iterations,
+                   windows=None) -> MatchResult:
     notes: list[str] = []
-    if validate is None:
+    if windows is not None:
+        train_log = log.rows(windows.train.start, windows.train.stop)
+        val_log = (log if validate is None else validate).rows(windows.held.start, windows.held.stop)
+        notes.append("held-out: the held-out window (see the first note)")
+    elif validate is None:
         train_log, val_log = log.split(split)
         notes.append(f"held-out: time split, fit on the first {split:.0%} of the samples, gap on the rest")
     else:

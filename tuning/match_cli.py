@@ -18,7 +18,10 @@ PRESETS = {"coulomb": "symmetric Coulomb friction Fc sign(v) (inverse way; EMPS-
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("log", help="axis log (NAME.csv with NAME.json beside it)")
+    from tuning.windows import MAX_ROWS
+
+    parser.add_argument("log", help="axis log (NAME.csv with NAME.json beside it); a log of more than "
+                        f"{MAX_ROWS:,} samples is matched on its most informative windows (printed; docs/data.md, Big logs)")
     parser.add_argument("--validate", default=None, help="held-out axis log (default: time split)")
     parser.add_argument("--split", type=float, default=0.7, help="training fraction of the time split (default 0.7)")
     parser.add_argument("--method", choices=("auto", "closed_loop", "inverse"), default="auto",

@@ -404,6 +404,12 @@ class AxisLog:
                                  f"[{self.t[0]:g}, {self.t[-1]:g}] s")
         return self._take(slice(lo, hi))
 
+    def rows(self, start: int, stop: int) -> "AxisLog":
+        """Samples ``start:stop`` (indices, 0 <= start < stop <= len) as a new log."""
+        if not 0 <= start < stop <= self.t.size:
+            raise LogFormatError(f"{self.path or 'axis log'}: rows {start}:{stop} are outside its {self.t.size} samples")
+        return self._take(slice(start, stop))
+
     def split(self, fraction: float) -> tuple["AxisLog", "AxisLog"]:
         """(train, held_out): the first ``fraction`` of the samples and the rest, in time order."""
         if not 0.0 < fraction < 1.0:
@@ -750,12 +756,14 @@ def read_axis_log(path: str | os.PathLike) -> AxisLog:
             raise LogFormatError(f"{where}: line {line_of(r)}, column {names[c]!r}: {tok!r} overflows to "
                                  f"{v}; values must be finite and in SI units")
         values[k] = v
+    del raw, fallback  # the text is no longer needed: free it before the column copies (peak memory)
     table = values.reshape(nrows, ncols)
     t = table[:, 0].copy()
     if np.isnan(t).any():
         k = int(np.flatnonzero(np.isnan(t))[0])
         raise LogFormatError(f"{where}: line {line_of(k)}, column 't' is empty; t must be given in every row")
     cols = {n: table[:, j].copy() for j, n in enumerate(names) if j > 0}
+    del table, values
     return _finish(t, cols, meta, where, lambda k: f"line {line_of(k)}", _stem(path))
 
 
