@@ -1591,6 +1591,13 @@ def _stationarity(base: _Scored, ev: _Evaluator, reverse: bool = False) -> dict:
 
 
 # --------------------------------------------------------------------------- suitability
+def _motion_view(log: AxisLog) -> AxisLog:
+    """The log with only its motion and effort columns (no copy): what the suitability check and
+    the time split filter. Their speed is the same (it comes from pos or vel alone); dropping
+    u_q skips the voltage equation's splines (a 1.2 M-row log: ~300 MB and seconds)."""
+    return replace(log, columns={c: a for c, a in log.columns.items() if c in ("pos", "vel", "i_q", "effort")})
+
+
 def check_suitable(log: AxisLog, what: str = "log") -> None:
     """Raise DataError / LogFormatError saying what the log lacks for a diagnosis.
 
@@ -1607,7 +1614,7 @@ def check_suitable(log: AxisLog, what: str = "log") -> None:
     if len(log) < MIN_SAMPLES:
         raise DataError(f"{where}: {len(log)} samples; a diagnosis needs at least {MIN_SAMPLES} "
                         "(training and held-out parts must each survive the filter transients)")
-    s = filtered_motion(log)
+    s = filtered_motion(_motion_view(log))
     v = s.vel
     v_s = float(np.percentile(np.abs(v), 99))
     span = float(np.ptp(s.pos))
@@ -1628,7 +1635,7 @@ def check_suitable(log: AxisLog, what: str = "log") -> None:
 def _reversals(log: AxisLog, v_scale: float) -> tuple[int, float]:
     """Speed reversals of a log (sign changes between excursions beyond 5 % of v_scale) and
     the share of its samples beyond that speed."""
-    v = filtered_motion(log).vel
+    v = filtered_motion(_motion_view(log)).vel
     moving = np.abs(v) > 0.05 * v_scale
     sg = np.sign(v[moving])
     return int(np.sum(sg[1:] != sg[:-1])), float(np.mean(moving))
@@ -1645,7 +1652,7 @@ def _time_split(log: AxisLog, holdout: float) -> tuple[AxisLog, AxisLog, str, bo
     The choice uses the motion only (never the gap).
     """
     train, held = log.split(1.0 - holdout)
-    v_scale = float(np.percentile(np.abs(filtered_motion(log).vel), 99))
+    v_scale = float(np.percentile(np.abs(filtered_motion(_motion_view(log)).vel), 99))
     last = (train, held, f"time split: the last {holdout:.0%} of the log (t >= {held.t[0]:.6g} s) held out; "
             f"fitted on the first {1 - holdout:.0%}", False)
     try:
@@ -1971,7 +1978,6 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
                    "held": held.rows(wh.lead_start, wh.start) if wh.lead else None}
         train, held = train.rows(w.start, w.stop), held.rows(wh.start, wh.stop)
         notes.append(windows.message)
-        validation += f"; windowed: held-out t = {wh.t0:.6g} .. {wh.t1:.6g} s, fitted on t = {w.t0:.6g} .. {w.t1:.6g} s"
 
     dt_log = float(np.median(np.diff(train.t)))
     fc = band / dt_log  # the band the gap is measured in: default fs / 20 (the inverse model's)
@@ -2141,6 +2147,8 @@ def format_summary(diag: GapDiagnosis, width: int = 80) -> str:
     u = diag.unit
     lines = [f"gap diagnosis of {diag.log}"[:width],
              f"held-out: {diag.validation}"[:width],
+             *textwrap.wrap(f"windowed: {diag.window['message']}" if diag.window else "", width,
+                            subsequent_indent="  "),
              f"channel {diag.channel} [{u}]: baseline rms {diag.baseline['rms']:.4g}"
              f" (nrmse {_pct(diag.baseline['nrmse'])})",
              f"  final rms {diag.final['rms']:.4g} (nrmse {_pct(diag.final['nrmse'])}, "

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from servotwin.cli import main
-from tuning.diagnose import diagnose
+from tuning.diagnose import diagnose, format_summary
 from tuning.match import match_log
 from tuning.windows import WindowRule, choose_windows
 from twin.axislog import AxisLog, write_axis_log
@@ -108,7 +108,9 @@ def test_diagnose_on_windows_matches_the_drive_and_says_which(log60):
     assert d.selected == []  # no friction in the generator
     doc = d.to_dict()
     assert doc["window"]["train"]["rows"] == 20_000 and doc["window"]["held"]["t0"] >= 42.0
-    assert doc["notes"][0].startswith("log has 120,000 rows") and "windowed: held-out" in doc["validation"]
+    assert doc["notes"][0].startswith("log has 120,000 rows")
+    text = format_summary(d)
+    assert "windowed: log has 120,000 rows" in text and max(map(len, text.splitlines())) <= 80
 
 
 @pytest.mark.slow
