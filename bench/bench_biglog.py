@@ -8,7 +8,9 @@ current noise in the loop, 17-bit encoder and a filtered speed estimate on the l
 signals, decimated to 2 kHz. Its program is that of a production cell, not of an
 identification run: 10 s blocks, each idle (speed 0), cruising (one constant speed) or
 stepping (a new random level every 0.25 s), so most of the log carries little information
-and the excitation is unevenly spread.
+and the excitation is unevenly spread; the first block steps (a warm-up from 0.5 s at
+rest: the short baseline log below starts with excitation, as the matcher's global stage,
+which looks at the first second, needs).
 
 Each command runs as a subprocess (``python -m servotwin.cli``) under ``/usr/bin/time -v``
 (wall, user + system CPU, peak RSS of that process). Baseline, in the same process: the same commands on the first 60 s of the
@@ -54,14 +56,15 @@ def production_reference(duration: float, rng: np.random.Generator) -> np.ndarra
     n = int(round(duration / DT))
     per_block, per_step = int(round(BLOCK_S / DT)), int(round(STEP_S / DT))
     ref = np.zeros(n)
-    for b0 in range(per_block, n, per_block):  # the first block idles: the log starts at rest
+    for b0 in range(0, n, per_block):  # the first block steps (a warm-up), from 0.5 s at rest
         b1 = min(b0 + per_block, n)
-        kind = rng.choice(["idle", "cruise", "steps"], p=[0.4, 0.35, 0.25])
+        kind = "steps" if b0 == 0 else rng.choice(["idle", "cruise", "steps"], p=[0.4, 0.35, 0.25])
         if kind == "cruise":
             ref[b0:b1] = rng.uniform(-150.0, 150.0)
         elif kind == "steps":
             levels = rng.uniform(-150.0, 150.0, int(math.ceil((b1 - b0) / per_step)))
             ref[b0:b1] = np.repeat(levels, per_step)[: b1 - b0]
+    ref[: int(round(0.5 / DT))] = 0.0
     return ref
 
 
