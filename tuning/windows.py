@@ -152,18 +152,29 @@ def informative_window(log, lo: int, hi: int, rows: int, lead_s: float) -> Windo
 
 @dataclass(frozen=True)
 class Windows:
-    """The windows chosen for a big log: one of the training part, one of the held-out part."""
+    """The windows chosen for a big log: one of the training part, one of the held-out part.
+
+    Attributes:
+        n_rows: Samples of the log (both parts of a split) [-].
+        duration_s, rate_hz: Its length [s] and sample rate [Hz].
+        train, held: The windows.
+        held_log_rows: Samples of a separate validation log (None for a time split) [-].
+    """
 
     n_rows: int
     duration_s: float
     rate_hz: float
     train: Window
     held: Window
+    held_log_rows: int | None = None
 
     @property
     def message(self) -> str:
         """One sentence saying what was used."""
-        parts = [f"log has {self.n_rows:,} rows ({self.duration_s:.0f} s at {self.rate_hz:.4g} Hz)"]
+        head = f"log has {self.n_rows:,} rows ({self.duration_s:.0f} s at {self.rate_hz:.4g} Hz)"
+        if self.held_log_rows is not None:
+            head += f", the validation log {self.held_log_rows:,}"
+        parts = [head]
         for name, w in (("fitted on", self.train), ("held-out", self.held)):
             parts.append(f"{name} the most informative {w.rows / self.rate_hz:.3g} s window "
                          f"(t = {w.t0:.6g} .. {w.t1:.6g} s, {w.rows:,} rows, after a {w.lead / self.rate_hz:.3g} s "
@@ -171,30 +182,36 @@ class Windows:
         return "; ".join(parts) + " (windowed above the size limit: docs/data.md, 'Big logs')"
 
     def as_dict(self) -> dict:
-        """JSON object: the rule's outcome (indices into the log, times [s], scores)."""
+        """JSON object: the rule's outcome (sample indices into each window's log or part, times [s], scores)."""
         def one(w):
-            return {"t0": w.t0, "t1": w.t1, "rows": w.rows, "lead_rows": w.lead,
-                                           "start": w.start, "stop": w.stop,
-                                           "log_det": w.score if math.isfinite(w.score) else None}
+            return {"t0": w.t0, "t1": w.t1, "rows": w.rows, "lead_rows": w.lead, "start": w.start, "stop": w.stop,
+                    "log_det": w.score if math.isfinite(w.score) else None}
         return {"rows": self.n_rows, "duration_s": self.duration_s, "rate_hz": self.rate_hz,
-                "train": one(self.train), "held": one(self.held), "message": self.message}
+                "validation_log_rows": self.held_log_rows, "train": one(self.train), "held": one(self.held),
+                "message": self.message}
 
 
-def choose_windows(log, held_log, rule: WindowRule, holdout: float | None) -> Windows | None:
+def choose_windows(log, held_log, rule: WindowRule | None, holdout: float | None) -> Windows | None:
     """The windows of a big log (None when ``rule`` does not apply: nothing changes).
 
+    Three cases: ``held_log`` None: ``log`` is split by the caller's rule at ``1 - holdout``
+    (training first); ``held_log`` and ``holdout`` given: the two parts of ONE log, split by
+    the caller; ``holdout`` None: ``held_log`` is a separate validation log. The rule applies
+    when the log (both parts together) or the validation log has more than ``max_rows``.
+
     Args:
-        log: The training part (a whole log when ``held_log`` is None and ``holdout`` given).
-        held_log: The held-out part or log, or None (then the last ``holdout`` of ``log``).
+        log: The whole log, or its training part.
+        held_log: The held-out part or the validation log, or None.
         rule: The rule; None never windows.
-        holdout: Held-out fraction of the split (sets the held-out window's share).
+        holdout: Held-out fraction of the split (sets the held-out window's share), or None.
     """
     if rule is None:
         return None
-    n = len(log) + (0 if held_log is None else len(held_log))
-    if not (rule.applies(len(log)) or (held_log is not None and rule.applies(len(held_log)))):
+    separate = held_log is not None and holdout is None
+    n = len(log) + (0 if held_log is None or separate else len(held_log))
+    if not (rule.applies(n) or (separate and rule.applies(len(held_log)))):
         return None
-    share = 0.5 if holdout is None else holdout / (1.0 - holdout)
+    share = 0.5 if separate else holdout / (1.0 - holdout)
     held_rows = max(1, int(round(rule.train_rows * share)))
     if held_log is None:
         k = int(round((1.0 - holdout) * len(log)))
@@ -204,4 +221,4 @@ def choose_windows(log, held_log, rule: WindowRule, holdout: float | None) -> Wi
         w_tr = informative_window(log, 0, len(log), rule.train_rows, rule.lead_s)
         w_h = informative_window(held_log, 0, len(held_log), held_rows, rule.lead_s)
     dt = float(np.median(np.diff(log.t[:10_000])))
-    return Windows(n, n * dt, 1.0 / dt, w_tr, w_h)
+    return Windows(n, n * dt, 1.0 / dt, w_tr, w_h, len(held_log) if separate else None)

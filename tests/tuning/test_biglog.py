@@ -75,6 +75,18 @@ def test_logs_at_or_below_the_limit_are_not_windowed():
     assert WindowRule().max_rows == 200_000 and not WindowRule().applies(200_000)
 
 
+def test_the_size_is_that_of_the_whole_log_or_of_either_separate_log():
+    log = _profile_log([("steps", 12)])  # 12,000 samples
+    rule = WindowRule(max_rows=10_000, train_rows=2_000)
+    train, held = log.rows(0, 8_000), log.rows(8_000, 12_000)
+    w = choose_windows(train, held, rule, holdout=1 / 3)  # two parts of one 12,000-sample log
+    assert w is not None and w.n_rows == 12_000 and w.held.rows == 1_000 and w.held_log_rows is None
+    assert choose_windows(train, held, rule, holdout=None) is None  # separate logs, each <= 10,000
+    w = choose_windows(log, train, rule, holdout=None)  # a separate 8,000-sample validation log
+    assert w is not None and w.held_log_rows == 8_000 and "the validation log 8,000" in w.message
+    assert w.held.rows == 1_000  # half the training window
+
+
 @pytest.mark.parametrize("kw", [{"train_rows": 0}, {"max_rows": 10, "train_rows": 20}, {"lead_s": -1.0},
                                 {"lead_s": float("nan")}])
 def test_bad_rules_are_refused(kw):
