@@ -69,7 +69,9 @@ Pipeline (``diagnose``):
 
 Held-out part: ``validate``, or a time split (``_time_split``: the last ``holdout``, or the
 first when only the rest reverses); replays of the current loop continue from the part
-before (``_CommandLoop.replay(warmup=)``).
+before (``_CommandLoop.replay(warmup=)``). A big log (more than ``tuning.windows.MAX_ROWS``
+samples) is diagnosed on the most informative window of each part, its replays continued
+from the window's lead-in (``tuning.windows``; ``GapDiagnosis.window`` says which).
 
 The report follows ``shared/spec/gap-report.md`` (``gap-diagnosis/1``).
 """

@@ -52,6 +52,10 @@ or else a time split: the fit sees the first ``split`` fraction of the samples; 
 reported on the rest (closed loop: the whole log is replayed from rest and scored on the
 last part only, so nothing of it entered the fit; inverse: the last part is filtered and
 predicted on its own).
+
+Big logs (more than ``tuning.windows.MAX_ROWS`` samples): fitted on the most informative
+window of the training part and scored on that of the held-out part, each replayed over
+its lead-in first (``tuning.windows``; ``MatchResult.window`` and the first note say which).
 """
 
 from __future__ import annotations
