@@ -17,7 +17,9 @@ Each command runs as a subprocess (``python -m servotwin.cli``) under ``/usr/bin
 same log (below the windowing threshold: the full-log path); the ratios printed are
 big / baseline. The load average is printed (the machine is shared).
 
-Run: ``PYTHONPATH=. python bench/bench_biglog.py [--duration 600] [--keep DIR]``
+Run: ``PYTHONPATH=. python bench/bench_biglog.py [--duration 600] [--keep DIR] [--old-src DIR]``
+(``--old-src``: the same big-log commands with an older source tree, e.g. ``git archive main``
+unpacked: the full-log path; ratios new / old are printed.)
 """
 
 from __future__ import annotations
@@ -82,11 +84,14 @@ def make_big_log(duration: float = 600.0, seed: int = 14) -> AxisLog:
     return AxisLog.from_arrays(r.t[k], cols, meta)
 
 
-def run_measured(args: list[str]) -> dict:
-    """Run ``servotwin ARGS`` under ``/usr/bin/time -v``: wall [s], CPU (user + system) [s], peak RSS [MB]."""
+def run_measured(args: list[str], src: str | None = None) -> dict:
+    """Run ``servotwin ARGS`` under ``/usr/bin/time -v`` (from source tree ``src`` if given):
+    wall [s], CPU (user + system) [s], peak RSS [MB], load average before."""
     cmd = ["/usr/bin/time", "-v", sys.executable, "-m", "servotwin.cli", *args]
+    env = dict(os.environ, **({"PYTHONPATH": src} if src else {}))
+    load = os.getloadavg()[0]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
@@ -96,13 +101,16 @@ def run_measured(args: list[str]) -> dict:
 
     cpu = field("User time (seconds)") + field("System time (seconds)")
     return {"wall_s": wall, "cpu_s": cpu, "rss_mb": field("Maximum resident set size (kbytes)") / 1024.0,
-            "stdout": proc.stdout}
+            "stdout": proc.stdout, "load": load}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=600.0, help="log length [s] (default 600)")
     ap.add_argument("--keep", default=None, help="write the logs and JSON here (default: a temp dir)")
+    ap.add_argument("--old-src", default=None,
+                    help="also run the big log with the code of this source tree (e.g. `git archive` of main: "
+                         "the full-log path) [slow: minutes]")
     a = ap.parse_args()
     folder = Path(a.keep or tempfile.mkdtemp(prefix="bench_biglog_"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -116,27 +124,34 @@ def main() -> None:
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} (shared)")
     rows = []
     for cmd in ("match", "diagnose"):
-        for name in ("short", "big"):
+        runs = [("short", None), ("big", None)] + ([("big-old", a.old_src)] if a.old_src else [])
+        for name, src in runs:
             out = folder / f"{cmd}-{name}.json"
             extra = ["--quiet"] if cmd == "match" else []
-            rows.append((cmd, name, run_measured([cmd, str(folder / f"{name}.csv"), "--json", str(out), *extra]),
+            log_csv = folder / f"{name.split('-')[0]}.csv"
+            rows.append((cmd, name, run_measured([cmd, str(log_csv), "--json", str(out), *extra], src),
                          json.loads(out.read_text())))
-    print(f"{'command':<10}{'log':<7}{'wall s':>8}{'CPU s':>8}{'peak MB':>9}  result")
+    print(f"{'command':<10}{'log':<8}{'load':>5}{'wall s':>8}{'CPU s':>8}{'peak MB':>9}  result")
     base = {}
     for cmd, name, m, doc in rows:
         if cmd == "match":
             res = " ".join(f"{k} {100 * (doc['params'][k] / v - 1):+.1f}%" for k, v in TRUTH.items())
         else:
             res = f"selected {doc['selected'] or ['none']}, J {doc['matched']['final'].get('J', float('nan')):.4g}"
-        print(f"{cmd:<10}{name:<7}{m['wall_s']:>8.2f}{m['cpu_s']:>8.2f}{m['rss_mb']:>9.0f}  {res}")
+        print(f"{cmd:<10}{name:<8}{m['load']:>5.1f}{m['wall_s']:>8.2f}{m['cpu_s']:>8.2f}{m['rss_mb']:>9.0f}  {res}")
         if name == "short":
             base[cmd] = m
+        elif name == "big-old":
+            new = next(r[2] for r in rows if r[0] == cmd and r[1] == "big")
+            print(f"{'':<17}ratio new/old on the big log: wall {new['wall_s'] / m['wall_s']:.2f}x, CPU "
+                  f"{new['cpu_s'] / m['cpu_s']:.2f}x, peak {new['rss_mb'] / m['rss_mb']:.2f}x")
         else:
             b = base[cmd]
             print(f"{'':<17}ratio big/baseline: wall {m['wall_s'] / b['wall_s']:.2f}x, CPU "
                   f"{m['cpu_s'] / b['cpu_s']:.2f}x; target <= {TARGET_WALL_S:g} s, <= {TARGET_RSS_MB:g} MB: "
-                  f"{'met' if m['wall_s'] <= TARGET_WALL_S and m['rss_mb'] <= TARGET_RSS_MB else 'NOT met'}")
-            window = doc.get("window") if cmd == "match" else doc.get("matched", {}).get("window")
+                  f"{'met' if m['wall_s'] <= TARGET_WALL_S and m['rss_mb'] <= TARGET_RSS_MB else 'NOT met'} "
+                  "(wall grows with the load; CPU does not)")
+            window = doc.get("window")
             print(f"{'':<17}window: {(window or {}).get('message', '(none recorded)')}")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
