@@ -84,14 +84,22 @@ def make_big_log(duration: float = 600.0, seed: int = 14) -> AxisLog:
     return AxisLog.from_arrays(r.t[k], cols, meta)
 
 
+_FROM_SOURCE = """import sys
+sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in (getattr(f, "__module__", "") or "")]
+sys.path.insert(0, sys.argv[1])
+from servotwin.cli import main
+sys.exit(main(sys.argv[2:]))"""
+
+
 def run_measured(args: list[str], src: str | None = None) -> dict:
     """Run ``servotwin ARGS`` under ``/usr/bin/time -v`` (from source tree ``src`` if given):
     wall [s], CPU (user + system) [s], peak RSS [MB], load average before."""
     cmd = ["/usr/bin/time", "-v", sys.executable, "-m", "servotwin.cli", *args]
-    env = dict(os.environ, **({"PYTHONPATH": src} if src else {}))
+    if src:  # the editable install's import hook would win over PYTHONPATH: drop it first
+        cmd[3:5] = ["-c", _FROM_SOURCE, src]
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
