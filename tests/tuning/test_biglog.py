@@ -142,3 +142,20 @@ def test_ten_minute_log_through_the_cli(tmp_path, capsys):
     d = json.loads((tmp_path / "d.json").read_text())
     assert d["window"]["rows"] == 1_200_000 and d["notes"][0].startswith("log has 1,200,000 rows")
     assert d["matched"]["baseline"]["J"] == pytest.approx(bench.TRUE.J, rel=0.02)  # as the fast test
+
+
+def test_separate_validation_log_and_the_inverse_way_are_windowed_too(log60):
+    rule = WindowRule(max_rows=50_000, train_rows=20_000)
+    first, second = log60.rows(0, 60_000), log60.rows(60_000, 120_000)  # 30 s each
+    res = match_log(first, validate=second, rng=np.random.default_rng(0), window_rule=rule)
+    assert res.window["validation_log_rows"] == 60_000 and res.window["held"]["rows"] == 10_000
+    assert res.window["held"]["t0"] >= 30.0 and "validation log" in res.notes[0]
+    err = {k: abs(res.params[k] / v - 1) for k, v in bench.TRUTH.items()}
+    assert err["J"] < 0.02 and err["R"] < 0.02 and err["L"] < 0.02 and err["B"] < 0.2, err  # as test_match
+    inv = match_log(log60, method="inverse", rng=np.random.default_rng(0), window_rule=SMALL_RULE)
+    assert inv.window is not None and inv.method == "inverse"
+    # the inverse model on the filtered effort of an effect-free drive: J within 2 %
+    assert inv.params["J"] == pytest.approx(bench.TRUE.J, rel=0.02)
+    d = diagnose(first, second, rng=np.random.default_rng(0), window_rule=rule, candidates=("coulomb_friction",))
+    assert d.window["validation_log_rows"] == 60_000 and d.window["held"]["t0"] >= 30.0
+    assert d.matched["baseline"]["J"] == pytest.approx(bench.TRUE.J, rel=0.02)  # as above
