@@ -13,9 +13,10 @@ rest: the short baseline log below starts with excitation, as the matcher's glob
 which looks at the first second, needs).
 
 Each command runs as a subprocess (``python -m servotwin.cli``) under ``/usr/bin/time -v``
-(wall, user + system CPU, peak RSS of that process). Baseline, in the same process: the same commands on the first 60 s of the
-same log (below the windowing threshold: the full-log path); the ratios printed are
-big / baseline. The load average is printed (the machine is shared).
+(wall, user + system CPU, peak RSS of that process). Baseline, in the same script: the
+same commands on the first 60 s of the same log (below the windowing threshold: the
+full-log path); the ratios printed are big / baseline. The load average before each run
+is printed (the machine is shared).
 
 Run: ``PYTHONPATH=. python bench/bench_biglog.py [--duration 600] [--keep DIR] [--old-src DIR]``
 (``--old-src``: the same big-log commands with an older source tree, e.g. ``git archive main``

@@ -407,7 +407,8 @@ class AxisLog:
     def rows(self, start: int, stop: int) -> "AxisLog":
         """Samples ``start:stop`` (indices, 0 <= start < stop <= len) as a new log."""
         if not 0 <= start < stop <= self.t.size:
-            raise LogFormatError(f"{self.path or 'axis log'}: rows {start}:{stop} are outside its {self.t.size} samples")
+            raise LogFormatError(f"{self.path or 'axis log'}: rows {start}:{stop} are outside its "
+                                 f"{self.t.size} samples")
         return self._take(slice(start, stop))
 
     def split(self, fraction: float) -> tuple["AxisLog", "AxisLog"]:
