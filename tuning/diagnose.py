@@ -96,7 +96,7 @@ from tuning.flexibility import J_RATIO, RHO_BOUNDS, ZETA_BOUNDS, flexibility_evi
 from tuning.play import play_basis, play_evidence
 from tuning.inverse_model import InverseFit, TorqueTerm, _intervals, filtered_motion, fit_inverse
 from tuning.regimes import RegimeThresholds, classify_regimes, gap_by_frequency, gap_by_position, gap_by_regime
-from tuning.windows import WindowRule, choose_windows
+from tuning.windows import DIAGNOSE_RULE, WindowRule, choose_windows
 from twin.axislog import AxisLog
 from twin.effects import EFFECT_NAMES, G, delay_signal, effect_torque, saturate_signal
 from twin.errors import DataError, LogFormatError, ParameterError
@@ -1925,7 +1925,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
              candidates: Sequence[str] = EFFECT_NAMES, rule: SignificanceRule | None = None,
              holdout: float = DEFAULT_HOLDOUT, thresholds: RegimeThresholds | None = None,
              max_effects: int = 3, particles: int = 20, iterations: int = 15, band: float = 1 / 20,
-             window_rule: WindowRule | None = WindowRule()) -> GapDiagnosis:
+             window_rule: WindowRule | None = DIAGNOSE_RULE) -> GapDiagnosis:
     """Diagnose the sim-to-real gap of an axis log (module docstring).
 
     Args:

@@ -75,7 +75,7 @@ from twin.plants import Plant, get_plant
 from tuning.inverse_model import fit_inverse
 from tuning.pso import pso
 from tuning.space import Param, ParamSpace
-from tuning.windows import WindowRule, choose_windows
+from tuning.windows import MATCH_RULE, WindowRule, choose_windows, informative_window
 
 __all__ = ["MatchResult", "match_log", "save_result", "METHODS", "PHYSICAL_PARAMS", "COEFF_PARAMS", "effective_samples", "prepare_replay",
            "ReplayInput"]
@@ -485,7 +485,7 @@ def match_log(log, *, validate=None, params: Sequence[str] | None = None, method
               span: float = 100.0, particles: int = 40, iterations: int = 50,
               rng: np.random.Generator, callback=None, split: float = 0.7, extra: Sequence[Any] = (),
               global_search: bool = True, global_window_s: float | None = 1.0, store=None,
-              run_id: Any = None, window_rule: WindowRule | None = WindowRule()) -> MatchResult:
+              run_id: Any = None, window_rule: WindowRule | None = MATCH_RULE) -> MatchResult:
     """Match the twin's drive parameters to a recorded axis log.
 
     Args:
@@ -612,8 +612,14 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
     window = train
     if global_window_s is not None:
         rows = int(round(global_window_s / (train.dt * train.stride)))
-        if 20 <= rows < train.speed.size - train.skip:
-            window = train.truncated(train.skip + rows)
+        if windows is not None and 20 <= rows < windows.train.rows:
+            # a long window may open with a standstill: the global stage gets its most
+            # informative stretch (same rule, within the training window and its lead-in)
+            wg = informative_window(log, windows.train.lead_start, windows.train.stop, rows,
+                                    windows.train.lead / windows.rate_hz)
+            window = replace(_replay(log.rows(wg.lead_start, wg.stop), scale), skip=wg.lead)
+        elif 20 <= rows < train.speed.size:
+            window = train.truncated(rows)
     values, jac, history, more = _closed_loop(train, window, model, space, particles=particles,
                                               iterations=iterations, rng=rng, callback=callback,
                                               global_search=global_search)

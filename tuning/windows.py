@@ -9,6 +9,9 @@ not matched or diagnosed whole; at or below it nothing changes. Above it:
    replay, the current-loop replay -- needs contiguous samples): ``train_rows`` samples
    of training, and of the held-out part the same share as the split
    (``train_rows * holdout / (1 - holdout)``; a separate validation log: ``train_rows / 2``).
+   The budget is in samples because the cost is: ``MATCH_RULE`` 120,000 (the matcher's
+   replays are cheap per sample), ``DIAGNOSE_RULE`` 40,000 (eight effects, scans and PSO
+   stages per sample); both fit a 1.2 M-row log in well under 15 s on 2 cores.
 3. The window is the one with the most information about the rigid-axis model
    ``effort = J acc + B vel + F_c sign(vel) + offset``: D-optimal design, the largest
    ``log det`` of the normalized information matrix ``sum phi phi^T`` of the regressors
@@ -35,7 +38,7 @@ import numpy as np
 
 from twin.errors import ParameterError
 
-__all__ = ["MAX_ROWS", "WindowRule", "Window", "Windows", "informative_window", "choose_windows"]
+__all__ = ["MAX_ROWS", "MATCH_RULE", "DIAGNOSE_RULE", "WindowRule", "Window", "Windows", "informative_window", "choose_windows"]
 
 MAX_ROWS = 200_000  # logs with more samples are windowed (the default rule) [-]
 BLOCK_S = 0.01  # motion is averaged over 10 ms blocks before differencing (the mechanics' time scale) [s]
@@ -66,6 +69,10 @@ class WindowRule:
     def applies(self, n_rows: int) -> bool:
         """True when a log of ``n_rows`` samples is windowed."""
         return n_rows > self.max_rows
+
+
+MATCH_RULE = WindowRule(train_rows=120_000)  # servotwin match (60 s at 2 kHz)
+DIAGNOSE_RULE = WindowRule(train_rows=40_000)  # servotwin diagnose (20 s at 2 kHz)
 
 
 @dataclass(frozen=True)

@@ -137,10 +137,11 @@ def test_ten_minute_log_through_the_cli(tmp_path, capsys):
     m = json.loads((tmp_path / "m.json").read_text())
     err = {k: abs(m["params"][k] / v - 1) for k, v in bench.TRUTH.items()}
     assert err["J"] < 0.02 and err["R"] < 0.02 and err["L"] < 0.02 and err["B"] < 0.2, err  # as test_match
-    assert m["window"]["train"]["rows"] == 40_000 and m["window"]["held"]["t0"] >= 420.0
+    assert m["window"]["train"]["rows"] == 120_000 and m["window"]["held"]["t0"] >= 420.0
     assert main(["diagnose", str(tmp_path / "big.csv"), "--json", str(tmp_path / "d.json")]) == 0
     d = json.loads((tmp_path / "d.json").read_text())
     assert d["window"]["rows"] == 1_200_000 and d["notes"][0].startswith("log has 1,200,000 rows")
+    assert d["window"]["train"]["rows"] == 40_000 and d["window"]["held"]["t0"] >= 420.0
     assert d["matched"]["baseline"]["J"] == pytest.approx(bench.TRUE.J, rel=0.02)  # as the fast test
 
 
