@@ -22,6 +22,8 @@ not matched or diagnosed whole; at or below it nothing changes. Above it:
 4. Each window is preceded by ``lead_s`` of the same part (a lead-in): replays run over it
    first, so the twin enters the window in the drive's state (the loop forgets its initial
    state within a few closed-loop time constants); the lead-in is never scored. The
+   matcher's 1 s global stage takes the most informative second of the training window by
+   the same rule (a long window may open with a standstill). The
    stationarity of the plant between the two windows is then checked by the diagnosis as
    for any log (``tuning.diagnose._stationarity``).
 
@@ -38,7 +40,8 @@ import numpy as np
 
 from twin.errors import ParameterError
 
-__all__ = ["MAX_ROWS", "MATCH_RULE", "DIAGNOSE_RULE", "WindowRule", "Window", "Windows", "informative_window", "choose_windows"]
+__all__ = ["MAX_ROWS", "MATCH_RULE", "DIAGNOSE_RULE", "WindowRule", "Window", "Windows", "informative_window",
+           "choose_windows"]
 
 MAX_ROWS = 200_000  # logs with more samples are windowed (the default rule) [-]
 BLOCK_S = 0.01  # motion is averaged over 10 ms blocks before differencing (the mechanics' time scale) [s]
@@ -49,7 +52,8 @@ class WindowRule:
     """When and how a big log is windowed (module docstring).
 
     Args:
-        max_rows: Logs (or parts given separately) with more samples are windowed [-].
+        max_rows: A log (both parts of a split together, or either of two separate logs)
+            with more samples is windowed [-].
         train_rows: Samples of the training window [-].
         lead_s: Lead-in replayed before each window, not scored [s].
     """
@@ -63,7 +67,7 @@ class WindowRule:
                 and 0 < self.train_rows <= self.max_rows):
             raise ParameterError(f"WindowRule: need integers 0 < train_rows ({self.train_rows!r}) <= max_rows "
                                  f"({self.max_rows!r})")
-        if not (math.isfinite(self.lead_s) and self.lead_s >= 0):
+        if not (isinstance(self.lead_s, (int, float)) and math.isfinite(self.lead_s) and self.lead_s >= 0):
             raise ParameterError(f"WindowRule: lead_s = {self.lead_s!r} must be a number >= 0 [s]")
 
     def applies(self, n_rows: int) -> bool:
