@@ -23,7 +23,11 @@ Decisions the spec leaves open (documented in ``docs/data.md``):
 
 Numbers are parsed by a compiled, correctly rounded parser (Clinger fast path +
 Eisel-Lemire, with Python's ``float`` as the fallback for the rare ambiguous case), so
-reading is bit-exact and a 1.2 M-row log reads in well under a second. The writer uses
+reading is bit-exact and a 1.2 M-row log reads in well under a second. A file above
+``PIECEWISE_MIN_BYTES`` (64 MB) is read in 16 MB pieces of whole lines straight into its
+columns (``_read_piecewise``: peak memory the columns plus one piece, not the whole text
+plus a table); anything but plain samples there (comments, CR, a bad field) sends it to
+the whole-file path, which words the error. The writer uses
 ``repr`` (shortest round-trip digits), so write -> read is bit-for-bit.
 """
 
@@ -666,6 +670,82 @@ def _token(line: bytes, col: int) -> str:
     return fields[col].decode("utf-8", "replace").strip() if col < len(fields) else ""
 
 
+PIECEWISE_MIN_BYTES = 64 << 20  # larger files are read in pieces (peak memory) [bytes]
+PIECE_BYTES = 16 << 20  # one piece of text [bytes]
+
+
+def _read_piecewise(csv_path: Path, meta: dict, where: str, stem: Path) -> AxisLog | None:
+    """A big, plain file read in pieces of whole lines straight into its columns.
+
+    Peak memory: the columns plus one piece, instead of the whole text plus the parsed
+    table plus the columns. Plain means: no BOM, no comment line, no CR, every line a
+    valid sample; on anything else it returns None and the whole-file path reads the
+    file (and words the error) as for any file. Values are bit-identical to that path.
+    """
+    with open(csv_path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        head = fh.read(min(size, 1 << 16))
+        nl = head.find(b"\n")
+        if nl < 0 or head.startswith((codecs.BOM_UTF8, b"#")) or b"\r" in head:
+            return None
+        try:
+            names = [n.strip() for n in head[:nl].decode("utf-8").split(",")]
+            _check_header(names, where)
+        except (UnicodeDecodeError, LogFormatError):
+            return None
+        ncols = len(names)
+        pieces = []  # (byte offset, bytes, rows) of whole lines, the last one's trailing blank space dropped
+        off = nl + 1
+        while off < size:
+            fh.seek(off)
+            buf = fh.read(PIECE_BYTES)
+            if off + len(buf) < size:
+                cut = buf.rfind(b"\n")
+                if cut <= 0:
+                    return None
+                buf = buf[:cut]
+                step = cut + 1
+            else:
+                buf = buf.rstrip(b"\n\t ")
+                step = size - off
+            if buf:
+                if b"\r" in buf:
+                    return None
+                pieces.append((off, len(buf), buf.count(b"\n") + 1))
+            off += step
+        nrows = sum(p[2] for p in pieces)
+        if nrows == 0:
+            return None
+        columns = [np.empty(nrows, dtype=np.float64) for _ in names]
+        r0 = 0
+        for off, length, rows in pieces:
+            fh.seek(off)
+            buf = fh.read(length)
+            status, _, _, values, fallback, row_start = _parse_rows(buf, 0, len(buf), ncols)
+            if status or row_start.size != rows:
+                return None
+            for k in np.flatnonzero(fallback):
+                r, c = divmod(int(k), ncols)
+                b = buf.find(b"\n", int(row_start[r]))
+                try:
+                    v = float(_token(buf[int(row_start[r]):len(buf) if b < 0 else b], c))
+                except ValueError:
+                    return None
+                if not math.isfinite(v):
+                    return None
+                values[k] = v
+            table = values.reshape(rows, ncols)
+            for j, col in enumerate(columns):
+                col[r0:r0 + rows] = table[:, j]
+            r0 += rows
+            del buf, values, table
+    t = columns[0]
+    if np.isnan(t).any():
+        return None
+    cols = dict(zip(names[1:], columns[1:]))
+    return _finish(t, cols, meta, where, lambda k: f"line {k + 2}", stem)
+
+
 def read_axis_log(path: str | os.PathLike) -> AxisLog:
     """Read and validate an axis log.
 
@@ -683,6 +763,10 @@ def read_axis_log(path: str | os.PathLike) -> AxisLog:
         raise LogFormatError(f"{csv_path}: sample file is missing; an axis log is NAME.csv + NAME.json")
     meta = _read_meta(json_path)
     where = str(csv_path)
+    if csv_path.stat().st_size > PIECEWISE_MIN_BYTES:
+        log = _read_piecewise(csv_path, meta, where, _stem(path))
+        if log is not None:
+            return log
     raw = csv_path.read_bytes()
     if raw.startswith(codecs.BOM_UTF8):
         raise LogFormatError(f"{where}: starts with a UTF-8 byte-order mark (BOM); save it as UTF-8 without BOM")

@@ -160,3 +160,52 @@ def test_separate_validation_log_and_the_inverse_way_are_windowed_too(log60):
     d = diagnose(first, second, rng=np.random.default_rng(0), window_rule=rule, candidates=("coulomb_friction",))
     assert d.window["validation_log_rows"] == 60_000 and d.window["held"]["t0"] >= 30.0
     assert d.matched["baseline"]["J"] == pytest.approx(bench.TRUE.J, rel=0.02)  # as above
+
+
+def _read_both(path, monkeypatch):
+    """(piecewise, whole-file) reads of one file: pieces of 997 bytes, then the whole-file path."""
+    from twin import axislog
+
+    out = []
+    for min_bytes, piece in ((0, 997), (1 << 62, axislog.PIECE_BYTES)):
+        monkeypatch.setattr(axislog, "PIECEWISE_MIN_BYTES", min_bytes)
+        monkeypatch.setattr(axislog, "PIECE_BYTES", piece)
+        try:
+            out.append(axislog.read_axis_log(path))
+        except axislog.LogFormatError as exc:
+            out.append(str(exc))
+    return out
+
+
+def test_piecewise_reading_is_bit_identical_and_words_errors_as_the_whole_file_path(tmp_path, monkeypatch):
+    rng = np.random.default_rng(3)
+    n = 5_000
+    t = np.arange(n) * 5e-4
+    cols = {"pos": np.cumsum(rng.standard_normal(n)) * 1e-3, "i_q": rng.standard_normal(n) * 1e-7,
+            "vel": rng.standard_normal(n) * 1e3}
+    cols["vel"][[7, 4_000]] = np.nan  # missing samples: empty fields
+    write_axis_log(t, tmp_path / "a.csv", {"motor": {"kt": 0.5}}, columns=cols)
+    text = (tmp_path / "a.csv").read_text()
+    # > 19 digits (the exact fallback of the fast parser) in a later piece, trailing blank lines
+    (tmp_path / "a.csv").write_text(text.replace("\n2.0,", "\n2.00000000000000000000000001,", 1) + "\n\n")
+    from twin import axislog
+
+    monkeypatch.setattr(axislog, "PIECE_BYTES", 997)
+    assert axislog._read_piecewise(tmp_path / "a.csv", {}, "a.csv", tmp_path / "a") is not None  # not a fallback
+    piece, whole = _read_both(tmp_path / "a.csv", monkeypatch)
+    assert len(piece) == n and piece.missing == whole.missing == {"pos": 0, "i_q": 0, "vel": 2}
+    for name in ("pos", "i_q", "vel"):  # bit for bit (NaN where missing)
+        assert piece.columns[name].tobytes() == whole.columns[name].tobytes()
+    assert piece.t.tobytes() == whole.t.tobytes() and piece.warnings == whole.warnings
+    lines = text.splitlines()
+    for bad in ("nan", "1e999", "x"):  # errors in a later piece: the whole-file path's message
+        lines2 = list(lines)
+        lines2[3_000] = lines2[3_000].rsplit(",", 1)[0] + f",{bad}"
+        (tmp_path / "b.csv").write_text("\n".join(lines2) + "\n")
+        (tmp_path / "b.json").write_text((tmp_path / "a.json").read_text())
+        piece, whole = _read_both(tmp_path / "b.csv", monkeypatch)
+        assert isinstance(piece, str) and piece == whole and "line 3001" in piece
+    (tmp_path / "c.csv").write_text("\r\n".join(lines) + "\r\n")  # CRLF and a bound: whole-file path
+    (tmp_path / "c.json").write_text((tmp_path / "a.json").read_text())
+    piece, whole = _read_both(tmp_path / "c.csv", monkeypatch)
+    assert piece.columns["pos"].tobytes() == whole.columns["pos"].tobytes()
