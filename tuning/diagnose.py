@@ -69,7 +69,9 @@ Pipeline (``diagnose``):
 
 Held-out part: ``validate``, or a time split (``_time_split``: the last ``holdout``, or the
 first when only the rest reverses); replays of the current loop continue from the part
-before (``_CommandLoop.replay(warmup=)``).
+before (``_CommandLoop.replay(warmup=)``). A big log (more than ``tuning.windows.MAX_ROWS``
+samples) is diagnosed on the most informative window of each part, its replays continued
+from the window's lead-in (``tuning.windows``; ``GapDiagnosis.window`` says which).
 
 The report follows ``shared/spec/gap-report.md`` (``gap-diagnosis/1``).
 """
@@ -92,6 +94,7 @@ from tuning.flexibility import J_RATIO, RHO_BOUNDS, ZETA_BOUNDS, flexibility_evi
 from tuning.play import play_basis, play_evidence
 from tuning.inverse_model import InverseFit, TorqueTerm, _intervals, filtered_motion, fit_inverse
 from tuning.regimes import RegimeThresholds, classify_regimes, gap_by_frequency, gap_by_position, gap_by_regime
+from tuning.windows import DIAGNOSE_RULE, WindowRule, choose_windows
 from twin.axislog import AxisLog
 from twin.effects import EFFECT_NAMES, G, delay_signal, effect_torque, saturate_signal
 from twin.errors import DataError, LogFormatError, ParameterError
@@ -203,6 +206,8 @@ class GapDiagnosis:
     """The answer (see ``shared/spec/gap-report.md``); :meth:`to_dict` gives the JSON.
 
     Arrays (``t``, residuals, regime labels) are kept for plots; they are not in the JSON.
+    ``window``: the windows a big log was diagnosed on (``tuning.windows``), None when the
+    whole log was used.
     """
 
     log: str
@@ -227,6 +232,7 @@ class GapDiagnosis:
     residual_after: np.ndarray = field(repr=False, default=None)
     regimes: object = field(repr=False, default=None)
     dt: float = 0.0
+    window: dict | None = None
 
     def to_dict(self) -> dict:
         """The ``gap-diagnosis/1`` JSON object (no NaN: None, with a note)."""
@@ -236,7 +242,7 @@ class GapDiagnosis:
              "candidates": [c.as_dict() for c in self.candidates], "selected": list(self.selected),
              "final": self.final, "by_position": self.by_position, "by_frequency": self.by_frequency,
              "by_frequency_after": self.by_frequency_after, "rounds": self.rounds, "matched": self.matched,
-             "stationarity": self.stationarity}
+             "stationarity": self.stationarity, "window": self.window}
         d = _finite(d, notes, "")
         d["notes"] = notes
         return d
@@ -1585,6 +1591,13 @@ def _stationarity(base: _Scored, ev: _Evaluator, reverse: bool = False) -> dict:
 
 
 # --------------------------------------------------------------------------- suitability
+def _motion_view(log: AxisLog) -> AxisLog:
+    """The log with only its motion and effort columns (no copy): what the suitability check and
+    the time split filter. Their speed is the same (it comes from pos or vel alone); dropping
+    u_q skips the voltage equation's splines (a 1.2 M-row log: ~300 MB and seconds)."""
+    return replace(log, columns={c: a for c, a in log.columns.items() if c in ("pos", "vel", "i_q", "effort")})
+
+
 def check_suitable(log: AxisLog, what: str = "log") -> None:
     """Raise DataError / LogFormatError saying what the log lacks for a diagnosis.
 
@@ -1601,7 +1614,7 @@ def check_suitable(log: AxisLog, what: str = "log") -> None:
     if len(log) < MIN_SAMPLES:
         raise DataError(f"{where}: {len(log)} samples; a diagnosis needs at least {MIN_SAMPLES} "
                         "(training and held-out parts must each survive the filter transients)")
-    s = filtered_motion(log)
+    s = filtered_motion(_motion_view(log))
     v = s.vel
     v_s = float(np.percentile(np.abs(v), 99))
     span = float(np.ptp(s.pos))
@@ -1622,7 +1635,7 @@ def check_suitable(log: AxisLog, what: str = "log") -> None:
 def _reversals(log: AxisLog, v_scale: float) -> tuple[int, float]:
     """Speed reversals of a log (sign changes between excursions beyond 5 % of v_scale) and
     the share of its samples beyond that speed."""
-    v = filtered_motion(log).vel
+    v = filtered_motion(_motion_view(log)).vel
     moving = np.abs(v) > 0.05 * v_scale
     sg = np.sign(v[moving])
     return int(np.sum(sg[1:] != sg[:-1])), float(np.mean(moving))
@@ -1639,7 +1652,7 @@ def _time_split(log: AxisLog, holdout: float) -> tuple[AxisLog, AxisLog, str, bo
     The choice uses the motion only (never the gap).
     """
     train, held = log.split(1.0 - holdout)
-    v_scale = float(np.percentile(np.abs(filtered_motion(log).vel), 99))
+    v_scale = float(np.percentile(np.abs(filtered_motion(_motion_view(log)).vel), 99))
     last = (train, held, f"time split: the last {holdout:.0%} of the log (t >= {held.t[0]:.6g} s) held out; "
             f"fitted on the first {1 - holdout:.0%}", False)
     try:
@@ -1909,7 +1922,8 @@ def _try(effect, ctx, ev, selected, current: _Scored, rule: SignificanceRule, no
 def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Generator,
              candidates: Sequence[str] = EFFECT_NAMES, rule: SignificanceRule | None = None,
              holdout: float = DEFAULT_HOLDOUT, thresholds: RegimeThresholds | None = None,
-             max_effects: int = 3, particles: int = 20, iterations: int = 15, band: float = 1 / 20) -> GapDiagnosis:
+             max_effects: int = 3, particles: int = 20, iterations: int = 15, band: float = 1 / 20,
+             window_rule: WindowRule | None = DIAGNOSE_RULE) -> GapDiagnosis:
     """Diagnose the sim-to-real gap of an axis log (module docstring).
 
     Args:
@@ -1928,6 +1942,10 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
             fs / 20 is the inverse model's; a wider band shows more of cogging and
             flexibility but also the current loop's own dynamics (false alarms measured
             at fs / 8 on the benchmark's effect-free logs).
+        window_rule: Big logs (more than ``max_rows`` samples, the log or ``validate``)
+            are diagnosed on the most informative window of the training part and of the
+            held-out part (``tuning.windows``; a note and ``window`` say which); None uses
+            every sample.
 
     Returns:
         GapDiagnosis (``to_dict()`` is the ``gap-diagnosis/1`` JSON).
@@ -1950,13 +1968,20 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
         check_suitable(validate, "validation log")
         train, held = log, validate
         validation = f"separate log {validate.path}" if validate.path is not None else "separate validation log"
+    # a time split: each part's replays continue from the part before it
+    warmups = {"train": held if held_first else None, "held": None if held_first else train} \
+        if validate is None else {}
+    windows = choose_windows(train, held, window_rule, holdout if validate is None else None)
+    if windows is not None:  # each part's window, its replays continued from its lead-in
+        w, wh = windows.train, windows.held
+        warmups = {"train": train.rows(w.lead_start, w.start) if w.lead else None,
+                   "held": held.rows(wh.lead_start, wh.start) if wh.lead else None}
+        train, held = train.rows(w.start, w.stop), held.rows(wh.start, wh.stop)
+        notes.append(windows.message)
 
     dt_log = float(np.median(np.diff(train.t)))
     fc = band / dt_log  # the band the gap is measured in: default fs / 20 (the inverse model's)
     orig_train, orig_held = train, held
-    # a time split: each part's replays continue from the part before it
-    warmups = {"train": held if held_first else None, "held": None if held_first else train} \
-        if validate is None else {}
     loop, why = command_loop(train)
     loop_h = command_loop(held)[0] if loop is not None else None
     loop_design = loop  # datasheet R, L (L sets the current loop's design bandwidth)
@@ -2087,7 +2112,7 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
                           "min_reduction_voltage_delay": rule.min_reduction_voltage_delay,
                           "alpha": rule.alpha, "require_ci": rule.require_ci}},
         notes=notes, stationarity=stationarity, t=s_held.t, pos=s_held.pos, residual_before=r0, residual_after=r1,
-        regimes=split, dt=ctx.dt)
+        regimes=split, dt=ctx.dt, window=None if windows is None else windows.as_dict())
 
 
 # --------------------------------------------------------------------------- output
@@ -2108,6 +2133,8 @@ def format_summary(diag: GapDiagnosis, width: int = 80) -> str:
     u = diag.unit
     lines = [f"gap diagnosis of {diag.log}"[:width],
              f"held-out: {diag.validation}"[:width],
+             *textwrap.wrap(f"windowed: {diag.window['message']}" if diag.window else "", width,
+                            subsequent_indent="  "),
              f"channel {diag.channel} [{u}]: baseline rms {diag.baseline['rms']:.4g}"
              f" (nrmse {_pct(diag.baseline['nrmse'])})",
              f"  final rms {diag.final['rms']:.4g} (nrmse {_pct(diag.final['nrmse'])}, "
