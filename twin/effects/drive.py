@@ -36,6 +36,7 @@ class Delay(Effect):
 
     @classmethod
     def random(cls, rng: np.random.Generator, scale: float = 1.0) -> "Delay":
+        """A plausible instance: command delay 0.1-0.6 ms, measurement delay 0-0.5 ms (both times ``scale``)."""
         return cls(rng.uniform(1e-4, 6e-4) * scale, rng.uniform(0.0, 5e-4) * scale)
 
 
@@ -63,5 +64,6 @@ class Saturation(Effect):
 
     @classmethod
     def random(cls, rng: np.random.Generator, scale: float = 1.0) -> "Saturation":
+        """A plausible instance: limits 100-300 V and 5-15 A (divided by ``scale``)."""
         return cls(rng.uniform(100.0, 300.0) / scale, rng.uniform(5.0, 15.0) / scale)
 

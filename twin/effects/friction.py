@@ -52,10 +52,12 @@ class CoulombFriction(Effect):
 
     @classmethod
     def symmetric(cls, tau_c: float, v_eps: float = 0.2) -> "CoulombFriction":
+        """Symmetric friction tau_c [N m] with smooth-sign scale v_eps [rad/s]."""
         return cls(tau_c, tau_c, v_eps)
 
     @classmethod
     def random(cls, rng: np.random.Generator, scale: float = 1.0) -> "CoulombFriction":
+        """A plausible instance: friction 0.05-0.3 N m (times ``scale``), asymmetry up to +-30 %."""
         t = rng.uniform(0.05, 0.3) * scale
         return cls(t, t * rng.uniform(0.7, 1.3), 0.2)
 
@@ -93,5 +95,6 @@ class StribeckFriction(Effect):
 
     @classmethod
     def random(cls, rng: np.random.Generator, scale: float = 1.0) -> "StribeckFriction":
+        """A plausible instance: extra breakaway 0.05-0.3 N m (times ``scale``), v_s 2-15 rad/s, shape 1 or 2."""
         return cls(rng.uniform(0.05, 0.3) * scale, rng.uniform(2.0, 15.0), rng.choice([1.0, 2.0]), 0.2)
 

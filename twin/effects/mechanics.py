@@ -51,6 +51,7 @@ class Cogging(Effect):
 
     @classmethod
     def random(cls, rng: np.random.Generator, scale: float = 1.0) -> "Cogging":
+        """A plausible instance: ripple 0.01-0.06 N m (times ``scale``), 24, 36 or 48 periods per revolution."""
         return cls(rng.uniform(0.01, 0.06) * scale, float(rng.choice([24, 36, 48])),
                    rng.uniform(-math.pi, math.pi))
 
@@ -98,6 +99,7 @@ class Gravity(Effect):
 
     @classmethod
     def random(cls, rng: np.random.Generator, scale: float = 1.0, gear_ratio: float = 80.0) -> "Gravity":
+        """A plausible instance: 5-25 kg (times ``scale``) on a 0.05-0.2 m lever behind a ``gear_ratio`` reducer."""
         return cls(rng.uniform(5.0, 25.0) * scale, rng.uniform(0.05, 0.2), rng.uniform(-math.pi, math.pi),
                    gear_ratio)
 
@@ -150,10 +152,12 @@ class TableGravity(Effect):
         return self.scale * periodic_interp(np.asarray(q, dtype=np.float64), self.tau_grid)
 
     def table(self, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(q_grid [rad], scaled link torque [N m]) for the kernel (``n`` unused: the table is given)."""
         return self.q_grid, self.scale * self.tau_grid
 
     @classmethod
     def from_vector(cls, v, **structural):
+        """Build from (scale, gear_ratio, q_offset); ``q_grid=`` and ``tau_grid=`` are required keywords."""
         if "q_grid" not in structural or "tau_grid" not in structural:
             raise ParameterError("TableGravity.from_vector needs q_grid= and tau_grid= keywords")
         return super().from_vector(v, **structural)
@@ -204,6 +208,7 @@ class Backlash(Effect):
 
     @classmethod
     def random(cls, rng: np.random.Generator, scale: float = 1.0, J_load: float = 1.5e-4) -> "Backlash":
+        """A plausible instance: play 0.02-0.12 rad at the motor (times ``scale``), load inertia ``J_load`` [kg m^2]."""
         # 1-5 arcmin at the link of an 80:1 reducer = 0.02-0.12 rad at the motor
         return cls(rng.uniform(0.02, 0.12) * scale, J_load, 2000.0, 0.05)
 
@@ -247,6 +252,7 @@ class Flexibility(Effect):
 
     @classmethod
     def random(cls, rng: np.random.Generator, scale: float = 1.0, J_load: float = 1.5e-4) -> "Flexibility":
+        """A plausible instance: resonance 80-250 Hz (stiffness / ``scale``), load inertia ``J_load`` [kg m^2]."""
         # resonance 80..250 Hz for J_m ~ J_load ~ 1.5e-4 kg m^2
         f = rng.uniform(80.0, 250.0)
         k = (2 * math.pi * f) ** 2 / (2.0 / J_load) / scale

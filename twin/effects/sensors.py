@@ -40,10 +40,12 @@ class EncoderQuantization(Effect):
         return 2 * math.pi / self.counts_per_rev
 
     def quantize(self, theta: np.ndarray) -> np.ndarray:
+        """Measured angle [rad] of true angle(s) theta [rad]."""
         return np.floor(np.asarray(theta) / self.step) * self.step
 
     @classmethod
     def random(cls, rng: np.random.Generator, scale: float = 1.0) -> "EncoderQuantization":
+        """A plausible instance: 4096, 16384 or 65536 counts per revolution (``scale`` unused)."""
         return cls(float(rng.choice([4096, 16384, 65536])))
 
 
@@ -62,6 +64,7 @@ class CurrentNoise(Effect):
 
     @classmethod
     def random(cls, rng: np.random.Generator, scale: float = 1.0) -> "CurrentNoise":
+        """A plausible instance: noise 0.01-0.05 A std (times ``scale``)."""
         return cls(rng.uniform(0.01, 0.05) * scale)
 
 
@@ -84,6 +87,7 @@ class SpeedEstimation(Effect):
     PARAMS: ClassVar[tuple[EffectParam, ...]] = (EffectParam("cutoff_hz", "Hz", 0.0, 1e6, 10.0, 5e3, lo_open=True),)
 
     def alpha(self, dt: float) -> float:
+        """Filter coefficient a [-] at sample time dt [s]."""
         return 1.0 - math.exp(-2 * math.pi * self.cutoff_hz * dt)
 
     def estimate(self, pos: np.ndarray, dt: float, w0: float = 0.0) -> np.ndarray:
@@ -92,6 +96,7 @@ class SpeedEstimation(Effect):
 
     @classmethod
     def random(cls, rng: np.random.Generator, scale: float = 1.0) -> "SpeedEstimation":
+        """A plausible instance: cut-off 500-2000 Hz (``scale`` unused)."""
         return cls(rng.uniform(500.0, 2000.0))
 
 
