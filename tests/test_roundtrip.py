@@ -141,14 +141,14 @@ def test_diagnose_reads(name, written, request, tmp_path, capsys):
 @pytest.mark.parametrize("name", ALL_LOGS)
 def test_monitor_replay_reads(name, written, request):
     """``monitor --replay LOG``'s loader (build_monitor builds the recording; nothing is served)."""
-    from viewer.monitor import COL, MonitorConfig, build_monitor
+    from viewer.monitor import COLUMN_INDEX, JOINT_ANGLES, MonitorConfig, build_monitor
 
     stem = _log(name, written, request)
     log = read_axis_log(stem)
     monitor = build_monitor(MonitorConfig(port=0), replay=str(stem.with_suffix(".csv")))
     rows = monitor.recording.rows
-    assert rows.shape[0] == log.t.size and np.all(np.isfinite(rows[:, COL["vel"]]))
-    q = rows[:, COL["q1"]:COL["q1"] + 6]
+    assert rows.shape[0] == log.t.size and np.all(np.isfinite(rows[:, COLUMN_INDEX["vel"]]))
+    q = rows[:, JOINT_ANGLES]
     if log.meta.get("joint_type") == "revolute":           # an arm joint: the pose is known at every sample
         assert np.all(np.isfinite(q))
     if name == "sim_arm":                                   # the arm's own six joint angles, as written
@@ -185,7 +185,7 @@ def test_report_reads_via_the_store(name, written, request, tmp_path, capsys):
 def test_store_runs_read_in_report_and_monitor(source, written, request, tmp_path, capsys):
     """``report RUN_ID --db`` and ``monitor --replay RUN_ID --db`` on the runs the stand-in / demo stored."""
     from twin.store import Store
-    from viewer.monitor import COL, MonitorConfig, build_monitor
+    from viewer.monitor import JOINT_ANGLES, MonitorConfig, build_monitor
 
     if source == "demo":
         url = f"sqlite:///{request.getfixturevalue('demo')['db']}"
@@ -197,7 +197,7 @@ def test_store_runs_read_in_report_and_monitor(source, written, request, tmp_pat
     code, _, err = run_cli(["report", run_id, "--db", url, "--out", tmp_path / "rep", "--no-render"], capsys)
     assert code == 0, err
     monitor = build_monitor(MonitorConfig(port=0), replay=str(run_id), db=url)
-    assert np.all(np.isfinite(monitor.recording.rows[:, COL["q1"]:COL["q1"] + 6]))
+    assert np.all(np.isfinite(monitor.recording.rows[:, JOINT_ANGLES]))
     monitor.store.close()
 
 

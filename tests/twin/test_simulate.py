@@ -259,7 +259,7 @@ def test_instability_agrees_with_the_closed_loop_poles():
 def test_arm_log_has_gear_ratio_and_joint_angles_and_replays(tmp_path):
     """The issue's case: simulate --plant arm --log, then the monitor's replay loader."""
     from twin.arm import joint4_gear_ratio
-    from viewer.monitor import COL, MonitorConfig, build_monitor
+    from viewer.monitor import JOINT_ANGLES, MonitorConfig, build_monitor
 
     csv = tmp_path / "run.csv"
     assert main(["simulate", "--plant", "arm", "--controller", "pi", "--gains", "2.5,650,0.08,2.0",
@@ -273,7 +273,7 @@ def test_arm_log_has_gear_ratio_and_joint_angles_and_replays(tmp_path):
     # the other joints are held by their servos at the pose: they move by far less than a degree
     assert np.max(np.abs(q[:, [0, 1, 2, 4, 5]] - q[0, [0, 1, 2, 4, 5]])) < np.radians(1.0)
     rows = build_monitor(MonitorConfig(port=0), replay=str(csv)).recording.rows
-    np.testing.assert_array_equal(rows[:, COL["q1"]:COL["q1"] + 6], q)   # shown as written
+    np.testing.assert_array_equal(rows[:, JOINT_ANGLES], q)   # shown as written
 
 
 @pytest.mark.parametrize("plant, gear", [("er20c-axis4", 80.0), ("paper", 1.0)])

@@ -26,9 +26,10 @@ import pytest
 from tests.viewer import browser
 from twin.errors import ParameterError
 from viewer.monitor import (
-    COL,
+    COLUMN_INDEX,
     COLUMNS,
-    Q,
+    JOINT_ANGLES,
+    TWIN_JOINT_ANGLES,
     PLOT_CLOCK_LABEL,
     LOW_PIXEL_RATIO,
     DemoArmSimulation,
@@ -118,17 +119,17 @@ def test_recording_maps_axis_log_columns_and_interpolates():
                                  {"side": "link", "gear_ratio": GEAR, "axis": 4}, title="ramp")  # fmt: skip
     assert rec.effort_name == "effort" and rec.speed_unit == "rpm"
     # Link-side speed is shown on the motor side: x gear ratio (exact in binary for 0.3*80 up to 1 ulp).
-    assert np.allclose(rec.rows[:, COL["vel"]], 0.3 * GEAR, rtol=1e-15)
-    assert np.array_equal(rec.rows[:, Q][:, 3], pos_link)  # link-side pos is the joint angle
-    assert np.all(rec.rows[:, Q][:, [0, 1, 2, 4, 5]] == 0.0)
-    assert np.isnan(rec.rows[:, COL["vel_twin"]]).all()  # no twin given
+    assert np.allclose(rec.rows[:, COLUMN_INDEX["vel"]], 0.3 * GEAR, rtol=1e-15)
+    assert np.array_equal(rec.rows[:, JOINT_ANGLES][:, 3], pos_link)  # link-side pos is the joint angle
+    assert np.all(rec.rows[:, JOINT_ANGLES][:, [0, 1, 2, 4, 5]] == 0.0)
+    assert np.isnan(rec.rows[:, COLUMN_INDEX["vel_twin"]]).all()  # no twin given
     # Linear interpolation of a linear signal is exact up to rounding.
-    assert rec.at(0.505)[Q][3] == pytest.approx(0.3 * 0.505, abs=1e-15)
+    assert rec.at(0.505)[JOINT_ANGLES][3] == pytest.approx(0.3 * 0.505, abs=1e-15)
     assert rec.window(0.5, 0.1)[:, 0] == pytest.approx(np.arange(0.40, 0.505, 0.01), abs=1e-12)
 
     motor = recording_from_columns(t, {"pos": GEAR * pos_link, "i_q": t}, {"side": "motor", "gear_ratio": GEAR},
                                    title="motor side")  # fmt: skip
-    assert np.allclose(motor.rows[:, Q][:, 3], pos_link, rtol=1e-15, atol=1e-17)  # divided by the ratio
+    assert np.allclose(motor.rows[:, JOINT_ANGLES][:, 3], pos_link, rtol=1e-15, atol=1e-17)  # divided by the ratio
     from twin.errors import LogFormatError
 
     with pytest.raises(LogFormatError, match="gear_ratio"):
@@ -312,9 +313,9 @@ def test_port_in_use_is_detected_before_serving():
 
 def test_viser_moving_to_another_port_is_detected(monkeypatch):
     """Without our own probe viser silently takes the next port: the monitor refuses that."""
-    import viewer.monitor as monitor_module
+    import viewer.monitor.app as monitor_app
 
-    monkeypatch.setattr(monitor_module, "check_port_free", lambda host, port: None)
+    monkeypatch.setattr(monitor_app, "check_port_free", lambda host, port: None)
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
@@ -339,11 +340,11 @@ def test_demo_simulation_reports_consistent_axis4_signals():
     late = rows[rows[:, 0] > 1.0]
     # The position servos track: the physical speed follows the reference within 20 % of
     # its peak (servo bandwidth 6 Hz vs motion at 0.23 Hz: small lag, plus the payload).
-    peak = np.abs(late[:, COL["vel_ref"]]).max()
-    assert np.abs(late[:, COL["vel"]] - late[:, COL["vel_ref"]]).max() < 0.2 * peak
+    peak = np.abs(late[:, COLUMN_INDEX["vel_ref"]]).max()
+    assert np.abs(late[:, COLUMN_INDEX["vel"]] - late[:, COLUMN_INDEX["vel_ref"]]).max() < 0.2 * peak
     # The unknown payload and friction make a visible effort gap (the point of the demo).
-    assert grade_gap(late[:, COL["effort"]], late[:, COL["effort_twin"]]).level in ("amber", "red")
-    assert not np.allclose(late[:, Q], late[:, COLUMNS.index("q1_twin"):COLUMNS.index("q1_twin") + 6])
+    assert grade_gap(late[:, COLUMN_INDEX["effort"]], late[:, COLUMN_INDEX["effort_twin"]]).level in ("amber", "red")
+    assert not np.allclose(late[:, JOINT_ANGLES], late[:, TWIN_JOINT_ANGLES])
 
 
 def test_replayed_twin_reproduces_a_log_of_the_same_plant(tmp_path):
@@ -388,8 +389,8 @@ def test_store_follower_shows_new_samples_and_fills_the_twin_later(tmp_path):
     assert f"store run {run_id}" in rec.title
     assert np.array_equal(rec.rows[:, 0], t)
     # pos on the motor side / gear ratio is the joint angle (exact up to one rounding).
-    assert np.allclose(rec.rows[:, Q][:, 3], q4, rtol=1e-15, atol=1e-16)
-    assert np.isnan(rec.rows[:, COL["vel_twin"]]).all()
+    assert np.allclose(rec.rows[:, JOINT_ANGLES][:, 3], q4, rtol=1e-15, atol=1e-16)
+    assert np.isnan(rec.rows[:, COLUMN_INDEX["vel_twin"]]).all()
     assert follower.poll() == 0  # nothing new: nothing read twice
 
     # The twin loop writes its samples for the first half later: they fill those rows.
@@ -398,14 +399,14 @@ def test_store_follower_shows_new_samples_and_fills_the_twin_later(tmp_path):
     t2 = np.arange(1.0, 1.5, DT)
     store.append_samples(run_id, t2, {"pos": GEAR * q4_exact(t2), "vel": np.zeros_like(t2), "i_q": np.zeros_like(t2)})
     assert follower.poll() == len(t2)
-    twin_vel = rec.rows[:, COL["vel_twin"]]
+    twin_vel = rec.rows[:, COLUMN_INDEX["vel_twin"]]
     inside = rec.rows[:, 0] <= half[-1]
     assert np.all(twin_vel[inside] == 3.0) and np.isnan(twin_vel[~inside]).all()
     assert {"vel_twin", "effort_twin"} <= rec.channels()
 
 
 def test_stored_run_replays_with_its_twin_and_send_writes_the_update_protocol(tmp_path):
-    from viewer.monitor import ActionState, _send_action
+    from viewer.monitor import ActionState, send_action
     from twin.params import CascadeGains, PIGains
 
     store, run_id = _store_with_run(tmp_path)
@@ -416,11 +417,11 @@ def test_stored_run_replays_with_its_twin_and_send_writes_the_update_protocol(tm
     rec = monitor.recording
     assert not rec.live and len(rec.rows) == len(t)
     # The twin's i_q (1.1 A vs 1 A): the gap is 0.1 A rms over max(1 A, floor) = 10 % -> amber.
-    gap = grade_gap(rec.rows[:, COL["effort"]], rec.rows[:, COL["effort_twin"]])
+    gap = grade_gap(rec.rows[:, COLUMN_INDEX["effort"]], rec.rows[:, COLUMN_INDEX["effort_twin"]])
     assert gap.ratio == pytest.approx(0.1, rel=1e-9) and gap.level == "amber"
 
     state = ActionState(gains=CascadeGains(PIGains(10.0, 2000.0), PIGains(0.05, 1.0), "pi"), run_id=run_id)
-    assert "update_sent" in _send_action(store, state)(lambda *a: None)
+    assert "update_sent" in send_action(store, state)(lambda *a: None)
     event = store.events(run_id)[-1]
     assert event["kind"] == "update_sent"
     sent = store.params_history("gains", run_id)[-1]
