@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-FILES = ("tests/viewer/test_monitor.py", "tests/viewer/test_render.py", "tests/viewer/test_report.py")
+FILES = ("tests/viewer/monitor/test_app.py", "tests/viewer/test_render.py", "tests/viewer/test_report.py")
 
 
 def _inner_pytest(tmp_path: Path, ci: bool) -> tuple[int, dict[str, tuple[str, str]], str]:
@@ -49,7 +49,7 @@ def _inner_pytest(tmp_path: Path, ci: bool) -> tuple[int, dict[str, tuple[str, s
 def test_missing_system_package_skips_outside_ci_and_fails_in_ci(tmp_path, ci):
     rc, outcomes, output = _inner_pytest(tmp_path, ci)
     # the monitor's browser tests, the renders, the OSMesa test, the report with renders and PDF
-    monitor = [name for name in outcomes if name.startswith("test_monitor::")]
+    monitor = [name for name in outcomes if name.startswith("test_app::")]
     assert len(monitor) >= 3, output[-2000:]
     for name in ("test_render::test_render_is_not_blank_deterministic_and_moves",
                  "test_render::test_osmesa_renders_the_same_arm", "test_report::test_demo_report_end_to_end"):

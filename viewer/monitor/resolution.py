@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from viewer.monitor.config import LOW_PIXEL_RATIO, MonitorConfig
 
-UPSCALE_CSS = "canvas { image-rendering: pixelated; }"  # how the page scales canvases up (see Monitor.start)
+UPSCALE_CSS = "canvas { image-rendering: pixelated; }"  # how the page scales canvases up (see install_resolution_policy)
 ADAPT_WARMUP_MS = 3000.0  # the page's first seconds (meshes uploaded, panels built) are not judged
 ADAPT_WINDOW_MS = 3000.0  # the frame rate is judged over this span
 # The page's own choice of resolution (see MonitorConfig.min_fps), run in each browser
