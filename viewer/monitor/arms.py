@@ -46,6 +46,7 @@ class ArmScene:
         """Both arms from one row, in one message window (they move together); the ghost
         follows the physical arm in joints the twin does not know."""
         with self.server.atomic():
-            self.arm.set_joints(state[JOINT_ANGLES])
-            self.ghost.set_joints(np.where(np.isfinite(state[TWIN_JOINT_ANGLES]), state[TWIN_JOINT_ANGLES], state[JOINT_ANGLES]))
+            physical, twin = state[JOINT_ANGLES], state[TWIN_JOINT_ANGLES]
+            self.arm.set_joints(physical)
+            self.ghost.set_joints(np.where(np.isfinite(twin), twin, physical))
         self.server.flush()

@@ -28,6 +28,7 @@ from viewer.monitor import (
     build_monitor,
     recording_from_columns,
 )
+from viewer.monitor.plots import LivePlots
 
 
 def test_viser_moving_to_another_port_is_detected(monkeypatch):
@@ -239,7 +240,7 @@ PAGE_LOADS = 6  # the bug hit ~1 load in 4: six clean loads would occur by chanc
 @pytest.mark.slow
 def test_live_plots_draw_lines_on_every_page_load(chromium):
     """Each chart's x scale is the fixed [-window, 0], holds its data, and its canvas shows
-    the line colours, on every one of several page loads (H14's bug: ~1 load in 4 froze
+    the line colours, on every one of several page loads (the bug fixed in issue 14: ~1 load in 4 froze
     the x axis over a span before the data and drew nothing). At the default 40 Hz, as a
     person gets it: at 10 Hz the old chart seldom showed the bug (0 of 8 loads; at 40 Hz
     1 of 10, its x scale on a 1 s span 6 s before the data, 0 line pixels)."""
@@ -247,7 +248,7 @@ def test_live_plots_draw_lines_on_every_page_load(chromium):
     monitor.start()
     window = monitor.config.window_s
     effort = monitor.recording.effort_name
-    colours = {title.format(effort=effort): [line[2] for line in lines] for title, _, lines in Monitor.PLOTS}
+    colours = {title.format(effort=effort): [line[2] for line in lines] for title, _, lines in LivePlots.PLOTS}
     try:
         for load in range(PAGE_LOADS):
             page, record = browser.open_page(chromium, monitor.url)
