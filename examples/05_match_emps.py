@@ -28,7 +28,7 @@ import tempfile
 from pathlib import Path
 
 from tuning import fit_inverse
-from tuning.match_cli import coulomb_term
+from tuning.inverse_model import coulomb_term
 from twin import TwinError, read_axis_log
 from twin.importers import import_logs
 from twin.jsonio import write_json_atomic

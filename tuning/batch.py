@@ -189,17 +189,17 @@ def run_batch(jobs: list[dict], *, workers: int = 2, progress: bool = True) -> d
     Returns:
         ``{"format": "tune-batch-result/1", "jobs", "results", "wall_s", "workers"}``.
     """
-    from tqdm import tqdm
+    from tuning.progress import ProgressBar
 
     if int(workers) < 0:
         raise ParameterError(f"workers = {workers!r} must be >= 0")
     t0 = time.perf_counter()
     results: list[dict | None] = [None] * len(jobs)
-    bar = tqdm(total=len(jobs), desc="batch", disable=None if progress else True, ncols=80)
+    bar = ProgressBar(len(jobs), "batch", quiet=not progress, leave=True)
     if int(workers) == 0:
         for k, j in enumerate(jobs):
             results[k] = run_job(j)
-            bar.update(1)
+            bar.update()
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -209,7 +209,7 @@ def run_batch(jobs: list[dict], *, workers: int = 2, progress: bool = True) -> d
             futs = {pool.submit(run_job, j): k for k, j in enumerate(jobs)}
             for f in as_completed(futs):
                 results[futs[f]] = f.result()
-                bar.update(1)
+                bar.update()
     bar.close()
     return {"format": RESULT_FORMAT, "jobs": jobs, "results": results,
             "wall_s": time.perf_counter() - t0, "workers": int(workers)}
@@ -233,49 +233,6 @@ def summary_table(batch: dict) -> str:
                      f"{f(m['peak_time_s'], '8.4f'):>8}{f(m['settling_time_s'], '8.4f'):>8}"
                      f"{f(am.get('overshoot_pct'), '9.2f'):>9}{f(am.get('settling_time_s'), '8.4f'):>8}")
     return "\n".join(lines)
-
-
-def run_cli(args) -> int:
-    """``servotwin tune --batch SPEC.yaml | --variants payload=... | --logs FOLDER``."""
-    import yaml
-
-    from twin.outputs import OutputPlan
-
-    if args.plot is not None:
-        raise ParameterError(f"--plot {args.plot}: a batch writes no figure; drop --plot (the batch JSON is --json)")
-    outputs = OutputPlan().file("--json", args.json).check()  # before the batch, not after it
-    d = {"controller": args.controller, "particles": args.particles, "iterations": args.iterations,
-         "seed": args.seed, "method": args.optimizer, "step_rpm": args.step, "duration": args.duration,
-         "dt": args.dt, "max_overshoot_pct": args.max_overshoot, "verify_arm": not args.no_arm}
-    jobs: list[dict] = []
-    if args.batch is not None:
-        if not args.batch.is_file():
-            raise ParameterError(f"--batch {args.batch}: file not found")
-        try:
-            spec = yaml.safe_load(args.batch.read_text())
-        except yaml.YAMLError as exc:
-            raise ParameterError(f"--batch {args.batch}: not valid YAML: {exc}") from None
-        jobs += jobs_from_spec(spec, base=args.batch.parent)
-    if args.variants is not None:
-        key, _, vals = args.variants.partition("=")
-        if key.strip() != "payload" or not vals:
-            raise ParameterError(f"--variants {args.variants!r}: use payload=0,5,10,20 (kg)")
-        try:
-            payloads = [float(v) for v in vals.split(",")]
-        except ValueError:
-            raise ParameterError(f"--variants {args.variants!r}: payloads must be numbers (kg)") from None
-        plant = args.plant if args.plant != "paper" else "arm"
-        jobs += variant_jobs(payloads, plant=plant, **d)
-    if args.logs is not None:
-        jobs += log_jobs(args.logs, **d)
-    batch = run_batch(jobs, workers=args.workers, progress=not args.quiet)
-    print(summary_table(batch))
-    with outputs.staging() as stage:
-        if args.json is not None:
-            stage.json("--json", batch)
-    if args.json is not None:
-        print(f"json: {args.json}")
-    return 0 if all(r["status"] == "ok" for r in batch["results"]) else 1
 
 
 __all__ = ["run_job", "run_batch", "make_job", "variant_jobs", "log_jobs", "jobs_from_spec", "summary_table",

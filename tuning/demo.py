@@ -307,7 +307,7 @@ def demo_json(loop, store, *, url: str, wall_s: float, payload_at: float, axis_l
     ``stretch_s`` [t0, t1]). Non-finite numbers are null.
     """
     from twin.jsonio import clean_json
-    from tuning.tune_cli import PAPER_TABLE1
+    from tuning.table1 import PAPER_TABLE1
 
     s = loop.s
     prog = s.program

@@ -90,13 +90,13 @@ from scipy import optimize, signal, stats
 
 from tuning.flexibility import J_RATIO, RHO_BOUNDS, ZETA_BOUNDS, flexibility_evidence, resonance_highpass
 from tuning.play import play_basis, play_evidence
-from tuning.inverse_model import InverseFit, TorqueTerm, _intervals, filtered_motion, fit_inverse
+from tuning.inverse_model import InverseFit, TorqueTerm, filtered_motion, fit_inverse, param_intervals as _intervals
 from tuning.regimes import RegimeThresholds, classify_regimes, gap_by_frequency, gap_by_position, gap_by_regime
 from twin.axislog import AxisLog
 from twin.effects import EFFECT_NAMES, G, delay_signal, effect_torque, saturate_signal
 from twin.errors import DataError, LogFormatError, ParameterError
 from twin.fractional import integrator_coefficients
-from twin.kernel import _fopi
+from twin.kernel import fopi_step as _fopi
 from twin.params import check_range
 
 FORMAT = "gap-diagnosis/1"

@@ -71,9 +71,10 @@ import numpy as np
 from scipy import interpolate, linalg, optimize, signal, stats
 
 from twin.errors import DataError, LogFormatError, ParameterError
+from twin.metrics import rms
 
 __all__ = ["TorqueTerm", "InverseFit", "fit_inverse", "as_torque_term", "filtered_motion",
-           "FilteredLog", "default_cutoff_hz"]
+           "FilteredLog", "default_cutoff_hz", "coulomb_term", "param_intervals"]
 
 TorqueFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -204,6 +205,12 @@ def as_torque_term(obj: Any) -> TorqueTerm:
                                  f"{len(names)} parameters")
     return TorqueTerm(str(name), tuple(names), tuple(np.ravel(lo)), tuple(np.ravel(hi)), torque,
                       getattr(obj, "linear", None), tuple(getattr(obj, "units", ()) or ()))
+
+
+def coulomb_term() -> TorqueTerm:
+    """Symmetric Coulomb friction ``Fc sign(v)`` as a linear inverse-model term [N m or N]."""
+    return TorqueTerm("coulomb", ("Fc",), (0.0,), (1e4,), lambda p, pos, vel, acc: p[:, :1] * np.sign(vel)[None, :],
+                      linear=True, units=("N m or N",))
 
 
 def _is_linear(term: TorqueTerm, s: "FilteredLog", rng_seed: int = 0) -> bool:
@@ -427,19 +434,26 @@ def filtered_motion(log, cutoff_hz: float | None = None, u_hold: float | None = 
 # --------------------------------------------------------------------------- fitting
 
 
-def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(x))))
-
-
 def _metrics(resid: np.ndarray, measured: np.ndarray) -> dict:
-    rms = _rms(resid)
-    ref = _rms(measured)
-    return {"rms": rms, "nrmse": rms / ref if ref > 0 else None}
+    rms_ = rms(resid)
+    ref = rms(measured)
+    return {"rms": rms_, "nrmse": rms_ / ref if ref > 0 else None}
 
 
-def _intervals(jac: np.ndarray, resid: np.ndarray, x: np.ndarray, n_eff_ratio: float,
+def param_intervals(jac: np.ndarray, resid: np.ndarray, x: np.ndarray, n_eff_ratio: float,
                names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
-    """95 % intervals from the Jacobian, inflated for correlated residuals (module docstring)."""
+    """95 % intervals of least-squares parameters, inflated for correlated residuals (module docstring).
+
+    Args:
+        jac: Residual Jacobian [n samples, p parameters].
+        resid: Residual at the optimum [n] (channel units).
+        x: Parameter values at the optimum [p].
+        n_eff_ratio: Effective / actual number of samples (the filter's correlation) [-].
+        names: Parameter names [p].
+
+    Returns:
+        ``{name: (lo, hi)}``, None where the interval cannot be computed.
+    """
     n, p = jac.shape
     n_eff = max(n * n_eff_ratio, p + 1.0)
     dof = n_eff - p
@@ -560,6 +574,83 @@ class InverseFit:
         return _metrics(s.measured - self.predict_filtered(s), s.measured)
 
 
+def _fit_nonlinear(model: _Model, s: FilteredLog, a: np.ndarray, bounds: tuple[Sequence[float], Sequence[float]], *,
+                   rng: np.random.Generator, particles: int, iterations: int, callback, notes: list[str]):
+    """The nonlinear terms by PSO on the cost with the linear part projected out, then all jointly.
+
+    Returns:
+        (x: linear then nonlinear parameter values, jac: residual Jacobian, resid: residual
+        torque, history: the PSO's best cost per iteration).
+    """
+    from tuning.pso import pso  # lazy: only the nonlinear path needs the optimizer
+    from tuning.space import Param, ParamSpace
+
+    y = s.tau
+    q, _ = linalg.qr(a, mode="economic")
+    lo, hi = np.array(bounds[0]), np.array(bounds[1])
+    # search in log10 where a bound pair spans two decades or more (and is positive)
+    space = ParamSpace(Param(n, a_, b_, log=bool(a_ > 0 and b_ / a_ >= 100.0))
+                       for n, a_, b_ in zip(model.nl_names, lo, hi))
+    lo_s = np.array([p.to_search(p.lo) for p in space.params], dtype=float)
+    hi_s = np.array([p.to_search(p.hi) for p in space.params], dtype=float)
+
+    def projected_cost(theta: np.ndarray) -> np.ndarray:
+        r = y[None, :] - model.nonlinear_torque(s, theta)
+        c = np.einsum("nt,nt->n", r, r) - np.sum((r @ q) ** 2, axis=1)
+        return np.where(np.isfinite(c), c, np.inf)
+
+    res = pso(lambda xs: projected_cost(space.physical_matrix(xs)), lo_s, hi_s, particles=particles,
+              iterations=iterations, rng=rng, callback=callback)
+    theta0 = np.clip(space.physical_matrix(np.asarray(res.x, dtype=float)[None, :])[0], lo, hi)
+    history = tuple(float(v) for v in getattr(res, "history", ()))
+    r0 = y - model.nonlinear_torque(s, theta0)[0]
+    beta0, *_ = linalg.lstsq(a, r0, lapack_driver="gelsy")
+    p_lin = len(model.lin_names)
+
+    def residual(v: np.ndarray) -> np.ndarray:
+        return y - a @ v[:p_lin] - model.nonlinear_torque(s, v[p_lin:])[0]
+
+    span = np.maximum(np.abs(beta0), 1e-12)
+    lsq = optimize.least_squares(
+        residual, np.concatenate([beta0, theta0]),
+        bounds=(np.concatenate([np.full(p_lin, -np.inf), lo]), np.concatenate([np.full(p_lin, np.inf), hi])),
+        x_scale=np.concatenate([span, hi - lo]), method="trf")
+    if lsq.cost * 2 > float(projected_cost(theta0[None, :])[0]) * (1 + 1e-9):
+        notes.append("local refinement did not improve on the PSO optimum")
+    return lsq.x, -lsq.jac, lsq.fun, history
+
+
+def _fit_voltage(log, s: FilteredLog, *, u_hold: float | None, fit_ke: bool, n_eff_ratio: float, where: str,
+                 params: dict, ci95: dict, notes: list[str]) -> dict | None:
+    """R, L (Ke) from the voltage equation, added to ``params`` / ``ci95``; its ``{"rms", "nrmse"}`` [V] or None."""
+    decimated = s.u_q is not None and u_hold is None and _hold_time(_meta(log), s.dt, None) < 0.99 * s.dt
+    if decimated:
+        notes.append("u_q is decimated (each sample held for one controller period, shorter than a log "
+                     "sample): the voltage equation would be biased by aliasing, so R and L are not fitted; "
+                     "use the closed-loop replay, or pass u_hold if u_q is the mean over each sample")
+    elif s.u_q is not None:
+        meta = _meta(log)
+        motor = dict(meta.get("motor") or {})
+        cols, vnames, target = [s.i_q, s.di_q], ["R", "L"], s.u_q.copy()
+        if fit_ke or "ke" not in motor:
+            cols.append(s.w_motor)
+            vnames.append("Ke")
+            if not fit_ke:
+                notes.append("motor.ke missing: Ke fitted in the voltage equation")
+        else:
+            target = target - float(motor["ke"]) * s.w_motor
+        av = np.column_stack(cols)
+        _check_excitation(av, vnames, where)
+        bv, *_ = linalg.lstsq(av, target, lapack_driver="gelsy")
+        rv = target - av @ bv
+        params.update({n: float(v) for n, v in zip(vnames, bv)})
+        ci95.update(param_intervals(av, rv, bv, n_eff_ratio, vnames))
+        return _metrics(rv, s.u_q)
+    else:
+        notes.append("no u_q (or no i_q) column: R and L are not identifiable by the inverse model")
+    return None
+
+
 def fit_inverse(log, *, extra: Sequence[Any] = (), rng: np.random.Generator | None = None,
                 cutoff_hz: float | None = None, u_hold: float | None = None, fit_offset: bool = True,
                 fit_ke: bool = False,
@@ -619,73 +710,16 @@ def fit_inverse(log, *, extra: Sequence[Any] = (), rng: np.random.Generator | No
         if rng is None:
             raise ParameterError("fit_inverse: nonlinear extra terms need rng (a seeded numpy Generator) "
                                  "for the PSO stage")
-        from tuning.pso import pso  # lazy: only the nonlinear path needs the optimizer
-        from tuning.space import Param, ParamSpace
-
-        q, _ = linalg.qr(a, mode="economic")
-        lo, hi = np.array(nl_lo), np.array(nl_hi)
-        # search in log10 where a bound pair spans two decades or more (and is positive)
-        space = ParamSpace(Param(n, a_, b_, log=bool(a_ > 0 and b_ / a_ >= 100.0))
-                           for n, a_, b_ in zip(nl_names, lo, hi))
-        lo_s = np.array([p.to_search(p.lo) for p in space.params], dtype=float)
-        hi_s = np.array([p.to_search(p.hi) for p in space.params], dtype=float)
-
-        def projected_cost(theta: np.ndarray) -> np.ndarray:
-            r = y[None, :] - model.nonlinear_torque(s, theta)
-            c = np.einsum("nt,nt->n", r, r) - np.sum((r @ q) ** 2, axis=1)
-            return np.where(np.isfinite(c), c, np.inf)
-
-        res = pso(lambda xs: projected_cost(space.physical_matrix(xs)), lo_s, hi_s, particles=particles,
-                  iterations=iterations, rng=rng, callback=callback)
-        theta0 = np.clip(space.physical_matrix(np.asarray(res.x, dtype=float)[None, :])[0], lo, hi)
-        history = tuple(float(v) for v in getattr(res, "history", ()))
-        r0 = y - model.nonlinear_torque(s, theta0)[0]
-        beta0, *_ = linalg.lstsq(a, r0, lapack_driver="gelsy")
-        p_lin = len(lin_names)
-
-        def residual(v: np.ndarray) -> np.ndarray:
-            return y - a @ v[:p_lin] - model.nonlinear_torque(s, v[p_lin:])[0]
-
-        span = np.maximum(np.abs(beta0), 1e-12)
-        lsq = optimize.least_squares(
-            residual, np.concatenate([beta0, theta0]),
-            bounds=(np.concatenate([np.full(p_lin, -np.inf), lo]), np.concatenate([np.full(p_lin, np.inf), hi])),
-            x_scale=np.concatenate([span, hi - lo]), method="trf")
-        names, x, jac = lin_names + nl_names, lsq.x, -lsq.jac
-        resid_tau = lsq.fun
-        if lsq.cost * 2 > float(projected_cost(theta0[None, :])[0]) * (1 + 1e-9):
-            notes.append("local refinement did not improve on the PSO optimum")
+        x, jac, resid_tau, history = _fit_nonlinear(model, s, a, (nl_lo, nl_hi), rng=rng, particles=particles,
+                                                    iterations=iterations, callback=callback, notes=notes)
+        names = lin_names + nl_names
 
     params = {n: float(v) for n, v in zip(names, x)}
-    ci95 = _intervals(np.asarray(jac), resid_tau, x, n_eff_ratio, names)
+    ci95 = param_intervals(np.asarray(jac), resid_tau, x, n_eff_ratio, names)
     resid = resid_tau * s.channel_scale
     m = _metrics(resid, s.measured)
 
-    voltage = None
-    decimated = s.u_q is not None and u_hold is None and _hold_time(_meta(log), s.dt, None) < 0.99 * s.dt
-    if decimated:
-        notes.append("u_q is decimated (each sample held for one controller period, shorter than a log "
-                     "sample): the voltage equation would be biased by aliasing, so R and L are not fitted; "
-                     "use the closed-loop replay, or pass u_hold if u_q is the mean over each sample")
-    elif s.u_q is not None:
-        meta = _meta(log)
-        motor = dict(meta.get("motor") or {})
-        cols, vnames, target = [s.i_q, s.di_q], ["R", "L"], s.u_q.copy()
-        if fit_ke or "ke" not in motor:
-            cols.append(s.w_motor)
-            vnames.append("Ke")
-            if not fit_ke:
-                notes.append("motor.ke missing: Ke fitted in the voltage equation")
-        else:
-            target = target - float(motor["ke"]) * s.w_motor
-        av = np.column_stack(cols)
-        _check_excitation(av, vnames, where)
-        bv, *_ = linalg.lstsq(av, target, lapack_driver="gelsy")
-        rv = target - av @ bv
-        params.update({n: float(v) for n, v in zip(vnames, bv)})
-        ci95.update(_intervals(av, rv, bv, n_eff_ratio, vnames))
-        voltage = _metrics(rv, s.u_q)
-    else:
-        notes.append("no u_q (or no i_q) column: R and L are not identifiable by the inverse model")
+    voltage = _fit_voltage(log, s, u_hold=u_hold, fit_ke=fit_ke, n_eff_ratio=n_eff_ratio, where=where,
+                           params=params, ci95=ci95, notes=notes)
     return InverseFit(params, ci95, s.t, resid, m["rms"], m["nrmse"], s.channel, voltage, history,
                       tuple(notes), model)

@@ -65,6 +65,7 @@ import numpy as np
 from twin.errors import DataError, LogFormatError, ParameterError, StoreError, UnstableError
 from twin.jsonio import clean_json
 from twin.kernel import closed_loop_batch, closed_loop_record
+from twin.metrics import rms
 from twin.params import CascadeGains, MotorParams
 from twin.plants import Plant
 from twin.standin import DRIVE_DT, Program, controller_meta, gains_from_json, gains_to_json
@@ -227,10 +228,6 @@ def _longest_run(flags: np.ndarray) -> int:
         return 0
     edges = np.diff(np.concatenate(([0], flags.astype(np.int8), [0])))
     return int(np.max(np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)))
-
-
-def _rms(x) -> float:
-    return float(np.sqrt(np.mean(np.square(x)))) if np.size(x) else 0.0
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -425,8 +422,8 @@ class TwinLoop:
         vel, ref = cols["vel"], cols["vel_ref"]
         sim = self._lockstep(s.plant, gains, t, ref)
         seg = t < t0 + 2 * (prog.hold_s + prog.rest_s) - 1e-9  # the speed steps (what is matched and scored)
-        gap = _rms(vel[seg] - sim.speed[0][seg]) / max(_rms(ref[seg]), 1e-9)
-        gap_i = _rms(cols["i_q"][seg] - sim.i_q[0][seg])
+        gap = rms(vel[seg] - sim.speed[0][seg]) / max(rms(ref[seg]), 1e-9)
+        gap_i = rms(cols["i_q"][seg] - sim.i_q[0][seg])
         self._write_twin(t, sim, ref)
         itae = physical_itae(t, vel, prog, t0)
         wm = window_metrics(t, vel, prog, t0)
@@ -551,8 +548,8 @@ class TwinLoop:
             return False
         new_plant = _plant_with(s.plant, res.params, f"matched@{cycle}")
         sim = self._lockstep(new_plant, gains, t, cols["vel_ref"])
-        gap_new = _rms(cols["vel"][m] - sim.speed[0][m]) / max(_rms(cols["vel_ref"][m]), 1e-9)
-        gap_i_new = _rms(cols["i_q"][m] - sim.i_q[0][m])
+        gap_new = rms(cols["vel"][m] - sim.speed[0][m]) / max(rms(cols["vel_ref"][m]), 1e-9)
+        gap_i_new = rms(cols["i_q"][m] - sim.i_q[0][m])
         doc = res.to_json()
         rec = {"cycle": cycle, "params": res.params, "ci95": res.ci95, "train": res.train,
                "validation": res.validation, "history": list(res.history), "wall_s": res.wall_s,

@@ -10,7 +10,6 @@ axis-log reader's message).
 from __future__ import annotations
 
 import argparse
-import sys
 import textwrap
 from pathlib import Path
 
@@ -34,16 +33,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", dest="json_out", default=None, help="write the result as match/1 JSON here")
     parser.add_argument("--db", default=None, help="store URL (e.g. sqlite:///servotwin.sqlite) to save the result")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
-def coulomb_term():
-    """Symmetric Coulomb friction ``Fc sign(v)`` as a linear inverse-model term [N m or N]."""
-    import numpy as np
-
-    from tuning.inverse_model import TorqueTerm
-
-    return TorqueTerm("coulomb", ("Fc",), (0.0,), (1e4,), lambda p, pos, vel, acc: p[:, :1] * np.sign(vel)[None, :],
-                      linear=True, units=("N m or N",))
 
 
 def _fmt(v) -> str:
@@ -73,30 +62,14 @@ def table(result, log_path: str) -> str:
     return "\n".join(lines)
 
 
-class _Progress:
-    """tqdm bar fed by the PSO's ``callback(iteration, best_cost)``."""
-
-    def __init__(self, total: int, quiet: bool):
-        from tqdm import tqdm
-
-        self.bar = tqdm(total=total, desc="PSO", disable=True if quiet else None, leave=False, ncols=80,
-                        file=sys.stderr)
-
-    def __call__(self, iteration: int, best: float) -> None:
-        if iteration > 0:
-            self.bar.update(1)
-        self.bar.set_postfix_str(f"best {best:.4g}")
-
-    def close(self) -> None:
-        self.bar.close()
-
-
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from twin.axislog import read_axis_log
     from twin.errors import ParameterError
+    from tuning.inverse_model import coulomb_term
     from tuning.match import match_log
+    from tuning.progress import ProgressBar
 
     from twin.outputs import OutputPlan
 
@@ -107,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     if args.particles < 1 or args.iterations < 1:
         raise ParameterError("--particles and --iterations must be >= 1")
     extra = [coulomb_term() for name in args.extra if name == "coulomb"]
-    progress = _Progress(args.iterations, args.quiet)
+    progress = ProgressBar(args.iterations, "PSO", args.quiet)
     try:
         result = match_log(log, validate=validate, params=params, method=args.method, plant=args.plant,
                            particles=args.particles, iterations=args.iterations,
@@ -134,4 +107,4 @@ def _store(args, log, result) -> None:
         print(f"stored: run {run_id}, parameter set {pid}")
 
 
-__all__ = ["add_arguments", "run", "table", "coulomb_term"]
+__all__ = ["add_arguments", "run", "table"]

@@ -16,7 +16,7 @@ _EXPORTS = {
     # plants, kernel, simulation, metrics
     "Plant": "plants", "get_plant": "plants", "PLANT_NAMES": "plants", "ER20C_AXIS4": "plants",
     "closed_loop_batch": "kernel", "itae_batch": "kernel", "tracking_cost_batch": "kernel",
-    "Response": "simulate",  # simulate() itself: ``from twin.simulate import simulate``
+    "Response": "response",  # simulate() itself: ``from twin.simulate import simulate``
     "StepMetrics": "metrics", "step_metrics": "metrics",
     # effects, arm
     "EFFECT_NAMES": "effects", "simulate_with_effects": "effects", "effect_torque": "effects",

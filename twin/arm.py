@@ -44,7 +44,8 @@ from twin.effects import TableGravity
 from twin.errors import ParameterError, UnstableError
 from twin.kernel import fopi_step  # the numba FOPI sample (same discretization as the twin)
 from twin.params import CascadeGains, MotorParams
-from twin.plants import ER20C_AXIS4, Plant
+from twin.axis4 import ER20C_AXIS4, joint4_gear_ratio
+from twin.plant_model import Plant
 from twin.units import rpm_to_rad_s
 
 JOINT = "joint_4"
@@ -149,13 +150,6 @@ class Arm:
         q_start = float((self.pose if pose is None else np.asarray(pose, dtype=np.float64))[self.qpos_adr])
         # motor angle 0 = joint_4 at its pose angle: link angle = q_start + theta / N
         return TableGravity(grid, tau, 1.0, ratio, q_start)
-
-
-def joint4_gear_ratio() -> float:
-    """joint_4's reducer ratio from ``models.load_params()``."""
-    import models  # noqa: PLC0415
-
-    return float(models.load_params()["joints"][JOINT]["gear_ratio"])
 
 
 def joint4_motor() -> MotorParams:
@@ -276,7 +270,7 @@ class ArmPlant(Plant):
             load_torque [N m] motor side, q1..q6 [rad] joint angles, held over each MuJoCo step).
         """
         from twin.fractional import integrator_coefficients
-        from twin.simulate import Response
+        from twin.response import Response
 
         mj = _mujoco()
         arm = self.arm if self.arm is not None else Arm(self.payload_kg, pose=self.pose or None)
@@ -439,7 +433,7 @@ def simulate_arm_step(gains: CascadeGains, *, step_rpm: float = 400.0, duration:
     n = int(round(duration / p.drive_dt)) + 1
     nsub = int(round(p.mujoco_dt / p.drive_dt))
     n = -(-n // nsub) * nsub
-    from twin.simulate import check_stable
+    from twin.response import check_stable
 
     return check_stable(p.simulate(gains, np.full(n, rpm_to_rad_s(float(step_rpm)))))
 

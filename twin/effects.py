@@ -1099,8 +1099,8 @@ def simulate_with_effects(motor, gains, ref, dt: float, effects: Sequence[Effect
     for j, (name, unit) in enumerate(_SIGNALS):
         signals[name] = out[:, j].copy()
         units[name] = unit
-    from twin.plants import Plant
-    from twin.simulate import Response
+    from twin.plant_model import Plant
+    from twin.response import Response
 
     plant = motor if isinstance(motor, Plant) else Plant.from_motor(m, name="effects")
     return Response(t=np.arange(T) * dt, signals=signals, units=units, plant=plant, gains=gains, dt=float(dt),

@@ -50,6 +50,7 @@ class StepMetrics:
             object.__setattr__(self, name, v)
 
     def as_dict(self) -> dict:
+        """The four metrics as a plain dict (JSON-able)."""
         return asdict(self)
 
 
@@ -192,6 +193,11 @@ def sustained_oscillation(t, y, target: float, band: float = 0.02, *, periods: i
     return Oscillation(period_s=float(period), amplitude=last, ratio=ratio, start_s=float(t[b]), periods=p)
 
 
+def rms(x) -> float:
+    """Root mean square of ``x`` [unit of x]; 0.0 for an empty array."""
+    return float(np.sqrt(np.mean(np.square(x)))) if np.size(x) else 0.0
+
+
 def itae(t, e) -> float:
     """Integral of t |e(t)| dt (trapezoid) [unit of e * s^2]."""
     t, e = _check_tv(t, e, "e")
@@ -210,5 +216,5 @@ def ise(t, e) -> float:
     return float(np.trapezoid(e * e, t))
 
 
-__all__ = ["StepMetrics", "step_metrics", "Oscillation", "sustained_oscillation", "OSCILLATION_PERIODS",
+__all__ = ["StepMetrics", "step_metrics", "rms", "Oscillation", "sustained_oscillation", "OSCILLATION_PERIODS",
            "OSCILLATION_ZETA", "itae", "iae", "ise"]

@@ -3,7 +3,7 @@
 Each result JSON a command writes (``match/1``: :meth:`tuning.match.MatchResult.to_json`;
 ``gap-diagnosis/1``: ../shared/spec/gap-report.md and
 :meth:`tuning.diagnose.GapDiagnosis.to_dict`; ``tune/1`` / a single tune result and
-``table1/1``: :mod:`tuning.tune_cli`; ``demo/1``: :func:`tuning.demo.demo_json`) is
+``table1/1``: :mod:`tuning.table1`; ``demo/1``: :func:`tuning.demo.demo_json`) is
 checked against its spec before a report is built: types, finiteness (the project writes
 a value it cannot compute as ``null``, never NaN or Infinity), required fields and
 enumerations. :func:`validate` raises :class:`twin.errors.DataError` naming the file,

@@ -190,7 +190,7 @@ def test_emps_matches_published_idim_ls(shared_data):
     the authors' exact pre-processing, and their intervals are ~0.2-1 %; we allow 1 % on M
     (our own 95 % interval is +-0.25 %), 3 % on Fv and Fc, 0.2 N on the offset, and 0.5
     percentage points on the relative errors."""
-    from tuning.match_cli import coulomb_term
+    from tuning.inverse_model import coulomb_term
     from twin.importers import emps_log
 
     est = emps_log(shared_data / "emps" / "DATA_EMPS.mat")

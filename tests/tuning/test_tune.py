@@ -1,4 +1,4 @@
-"""tuning.tune / tune_cli: ITAE cost, penalties, scopes, PI-seeded FOPI, CLI, Table 1."""
+"""tuning.tune / table1 / tune_cli: ITAE cost, penalties, scopes, PI-seeded FOPI, CLI, Table 1."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from twin.params import CascadeGains
 from twin.plants import get_plant
 from twin.simulate import simulate
 
-# PI-PI gains near the paper's init-IOPI row (fit by tune_cli.fit_init_gains, rounded)
+# PI-PI gains near the paper's init-IOPI row (fit by tuning.table1.fit_init_gains, rounded)
 INIT = CascadeGains.from_list([10.0, 1500.0, 8.56e-3, 8.44e-2], "pi")
 
 
@@ -223,7 +223,7 @@ def test_cli_bad_input_exit_2_no_file(argv, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_table1_reduced_budget(tmp_path):
-    from tuning.tune_cli import PAPER_TABLE1, plot_table1, table1
+    from tuning.table1 import PAPER_TABLE1, plot_table1, table1
 
     t1 = table1(seed=0, particles=40, iterations=25)
     rows = {(r["plant"], r["row"]): r for r in t1["rows"]}
@@ -246,7 +246,7 @@ def test_table1_reduced_budget(tmp_path):
 
 def test_run_job_matches_log_then_tunes(tmp_path):
     from tuning.batch import log_jobs, run_job
-    from tuning.tune_cli import clean_json
+    from twin.jsonio import clean_json
     from twin.plants import ER20C_AXIS4
 
     r = simulate("er20c-axis4", CascadeGains.from_list([10.0, 3000.0, 0.05, 2.0], "pi"), step_rpm=300, duration=0.3)

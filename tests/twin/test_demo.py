@@ -162,11 +162,20 @@ def test_demo_diagnoses_the_stationary_stretch_and_the_whole_log_is_a_plant_chan
     assert abs(st["level_change"]["t_change"] - t_pay) <= 2 * step
 
 
-def test_physical_only_demo_writes_the_axis4_log(tmp_path, capsys):
-    ns = argparse.Namespace(out=tmp_path, cycles=1, payload_kg=0.0)
-    assert physical.run(ns) == 0
-    printed = capsys.readouterr().out.splitlines()
-    assert printed[0].split()[0] == "cycle" and printed[1].split()[0] == "0"
+def test_the_physical_run_is_written_as_the_axis4_log(tmp_path):
+    # the physical side alone: the stand-in in-process for one cycle, then its axis-4 log
+    from twin.standin import Program, Standin, StandinConfig
+
+    prog = Program()
+    with Store(f"sqlite:///{tmp_path / physical.DB_NAME}") as store:
+        stats = Standin(store, StandinConfig(duration_s=prog.cycle_s, payload_kg=0.0, program=prog),
+                        run_name="demo-physical").run()
+        t, cols = store.read_samples(stats.run_id)
+        m = t < prog.hold_s - 1e-9
+        sm = step_metrics(t[m] - t[m][0], cols["vel"][m], prog.step_rad_s)
+        assert np.isfinite(sm.overshoot_pct) and stats.cycles == 1
+        stem = physical.write_physical_log(store, stats.run_id, tmp_path)
+    assert stem == tmp_path / physical.LOG_STEM
     log = read_axis_log(tmp_path / "demo_axis4.csv")
     assert log.meta["format"] == "axis-log/1" and "vel_ref" in log.columns
 
