@@ -365,6 +365,7 @@ def build(out_dir: Path, params_path: Path | None = None) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m models.build [--out DIR]``: regenerate the model files. Returns the exit status."""
     parser = argparse.ArgumentParser(prog="python -m models.build", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=models.ER20C_DIR,
                         help="output folder (default: %(default)s)")

@@ -23,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tune": ("tuning.tune_cli", "Tune PI-PI or FOPI-FOPI gains by ITAE (improved PSO)."),
     "match": ("tuning.match_cli", "Identify J, B, R, L of the twin from an axis log."),
     "diagnose": ("tuning.diagnose_cli", "Diagnose the sim-to-real gap of an axis log."),
-    "import": ("twin.importers", "Convert real data (EMPS, KUKA KR300) to axis-log/1."),
+    "import": ("twin.import_cli", "Convert real data (EMPS, KUKA KR300) to axis-log/1."),
     "standin": ("twin.standin_cli", "Run the physical stand-in (plays the real robot)."),
     "monitor": ("viewer.monitor_cli", "Open the browser 3D monitor (viser)."),
     "report": ("viewer.report_cli", "Write a self-contained HTML report."),
@@ -45,6 +45,7 @@ def _top_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``servotwin COMMAND ...`` (``argv`` default: ``sys.argv[1:]``); returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     top = _top_parser()
     if not argv or argv[0].startswith("-"):

@@ -252,12 +252,14 @@ def format_table(checks: list[Check]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the command's options."""
     parser.add_argument("--install", action="store_true",
                         help="apt-get install the Debian packages of the missing system parts (root)")
     parser.add_argument("--dry-run", action="store_true", help="with --install: print the commands, run nothing")
 
 
 def run(args: argparse.Namespace) -> int:
+    """Print what this machine has; with ``--install``, install the missing system packages."""
     if args.dry_run and not args.install:
         raise DoctorError("--dry-run goes with --install")
     checks = run_checks()

@@ -14,6 +14,7 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the command's options."""
     parser.add_argument("log", help="axis log (NAME.csv with NAME.json beside it, axis-log/1)")
     parser.add_argument("--validate", metavar="OTHER.csv", default=None,
                         help="held-out log of the same axis (default: hold out the end of LOG)")
@@ -27,6 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Diagnose the log, print the summary, write the requested files. Returns the exit status."""
     import numpy as np
 
     from tuning.diagnose import EFFECT_NAMES, diagnose, format_summary, write_plots

@@ -128,6 +128,7 @@ class TorqueTerm:
 
     @property
     def k(self) -> int:
+        """Number of parameters of this term."""
         return len(self.param_names)
 
     def qualified_names(self) -> list[str]:

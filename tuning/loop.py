@@ -608,7 +608,7 @@ class TwinLoop:
             self.log(f"twin: the running gains are unstable on the twin ({exc})")
         pi_seed = None if res.seed is None else {"gains": gains_to_json(res.seed.gains), "itae": res.seed.itae}
         self.tunes.append({"cycle": cycle, "kind": kind, **res.as_dict(), "itae_running": itae_cur,
-                           "scope": scope.to_dict(), "region": region})
+                           "scope": scope.as_dict(), "region": region})
         self._event("tuned", {"cycle": cycle, "kind": kind, "gains": gains_to_json(res.gains), "itae": res.itae,
                               "itae_running": itae_cur, "wall_s": res.wall_s, "evaluations": res.evaluations,
                               "region": region, "pi_seed": pi_seed})

@@ -17,6 +17,7 @@ PRESETS = {"coulomb": "symmetric Coulomb friction Fc sign(v) (inverse way; EMPS-
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the command's options."""
     parser.add_argument("log", help="axis log (NAME.csv with NAME.json beside it)")
     parser.add_argument("--validate", default=None, help="held-out axis log (default: time split)")
     parser.add_argument("--split", type=float, default=0.7, help="training fraction of the time split (default 0.7)")
@@ -63,6 +64,7 @@ def table(result, log_path: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Match the log, print the table, write / store the result. Returns the exit status."""
     import numpy as np
 
     from twin.axislog import read_axis_log

@@ -119,6 +119,7 @@ class ParamSpace:
     # --- inspection
     @property
     def params(self) -> tuple[Param, ...]:
+        """All parameters, frozen ones included, in order."""
         return self._params
 
     @property
@@ -133,6 +134,7 @@ class ParamSpace:
 
     @property
     def free_names(self) -> list[str]:
+        """Names of the searched (not frozen) parameters, in order."""
         return [p.name for p in self.free]
 
     @property
@@ -229,11 +231,13 @@ class ParamSpace:
         return out
 
     # --- YAML
-    def to_dict(self) -> dict:
+    def as_dict(self) -> dict:
+        """The space as a plain ``paramspace/1`` dict (JSON / YAML-able)."""
         return {"format": FORMAT, "params": [asdict(p) for p in self._params]}
 
     @classmethod
     def from_dict(cls, d: Mapping) -> "ParamSpace":
+        """The space of a ``paramspace/1`` mapping (ParameterError naming what is wrong)."""
         if not isinstance(d, Mapping) or d.get("format") != FORMAT or not isinstance(d.get("params"), list):
             raise ParameterError(f"not a parameter space: expected a mapping with format: {FORMAT} "
                                  "and a params: list")
@@ -256,7 +260,7 @@ class ParamSpace:
         """YAML text; written atomically to ``path`` (temp file + rename) when given."""
         import yaml
 
-        text = yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None)
+        text = yaml.safe_dump(self.as_dict(), sort_keys=False, default_flow_style=None)
         if path is not None:
             path = Path(path)
             fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")

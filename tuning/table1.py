@@ -137,7 +137,7 @@ def table1(*, seed: int = 0, particles: int = 100, iterations: int = 50, callbac
     return {"format": "table1/1", "rows": rows, "paper": {"rows": PAPER_TABLE1, "improvement_pct": PAPER_IMPROVEMENT_PCT},
             "improvement_pct": improvement, "checks": checks, "init_fit": {**fit, "gains": init.as_dict()},
             "scope": {"kind": "trust region around init-IOPI", "factor": TABLE1_TRUST_FACTOR,
-                      "lambda": [0.5, 1.5], "params": trust_region_scope(init, TABLE1_TRUST_FACTOR).to_dict()},
+                      "lambda": [0.5, 1.5], "params": trust_region_scope(init, TABLE1_TRUST_FACTOR).as_dict()},
             "budget": {"particles": particles, "iterations": iterations, "seed": seed},
             "_responses": responses}
 

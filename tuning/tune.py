@@ -208,6 +208,7 @@ class TuningProblem:
 
     @property
     def target(self) -> float:
+        """Final speed reference [plant speed unit]."""
         return float(self.ref[-1])
 
     def gains_matrix(self, x: np.ndarray) -> np.ndarray:
@@ -284,6 +285,7 @@ class TuneResult:
     seed: "TuneResult | None" = None
 
     def as_dict(self) -> dict:
+        """The result as a plain dict (JSON-able): gains, ITAE, metrics, budget, history."""
         return {"gains": self.gains.as_dict(), "itae": self.itae,
                 "metrics": {k: self.metrics.as_dict()[k] for k in
                             ("overshoot_pct", "peak_time_s", "settling_time_s", "rise_time_s")},

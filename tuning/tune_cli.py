@@ -33,6 +33,7 @@ from twin.outputs import OutputPlan
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the command's options."""
     parser.add_argument("--plant", default="paper", help="plant name (paper, paper-matched, er20c-axis4, arm)")
     parser.add_argument("--controller", default="fopi", choices=("pi", "fopi"), help="PI-PI (4 gains) or FOPI-FOPI (6)")
     parser.add_argument("--particles", type=int, default=100, help="PSO swarm size (the paper: 100)")
@@ -182,6 +183,7 @@ def _run_batch(args) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Tune one plant, Table 1 or a batch (module docstring). Returns the exit status."""
     import numpy as np
 
     if args.particles < 1:

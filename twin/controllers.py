@@ -54,6 +54,7 @@ class PIController:
         self.reset()
 
     def reset(self) -> None:
+        """Zero the controller's state."""
         self.integral = 0.0
         self.e_prev = 0.0
 
@@ -95,6 +96,7 @@ class FOPIController:
             self.op = GLIntegrator(gains.lam, dt, n_max)
 
     def reset(self) -> None:
+        """Zero the controller's state."""
         self.op.reset()
 
     def step(self, e: float) -> float:
@@ -133,6 +135,7 @@ class CascadeController:
         self.current = FOPIController(gains.current, dt, u_max, method=method, n_max=n_max)
 
     def reset(self) -> None:
+        """Zero the controller's state."""
         self.speed.reset()
         self.current.reset()
 

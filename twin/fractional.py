@@ -267,11 +267,13 @@ class GLIntegrator:
         self.reset()
 
     def reset(self) -> None:
+        """Forget the history (state as at t = 0)."""
         self.hist = np.zeros(self.w.size)
         self.n = 0
         self.value = 0.0
 
     def predict(self, e: float) -> float:
+        """The output for input ``e`` now, without storing it in the history."""
         n = self.n
         past = float(np.dot(self.w[1 : n + 1], self.hist[n - 1 :: -1][:n])) if n else 0.0
         return self.scale * (e + past)

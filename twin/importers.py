@@ -1,4 +1,4 @@
-"""Real measured data (``shared/data/``) to ``axis-log/1``; the ``servotwin import`` command.
+"""Real measured data (``shared/data/``) to ``axis-log/1`` (``servotwin import``: :mod:`twin.import_cli`).
 
 Two sources (the mapping is documented in ``docs/data.md``):
 
@@ -20,7 +20,6 @@ written into a temporary folder and then moved into place.
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import shutil
@@ -209,17 +208,3 @@ def import_logs(kind: str, src: str | os.PathLike, out_dir: str | os.PathLike) -
         return stems
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """``servotwin import emps|kuka SRC --out DIR``."""
-    parser.add_argument("kind", choices=("emps", "kuka"), help="data set: emps or kuka (KUKA KR300)")
-    parser.add_argument("src", help="a .mat file, or the folder holding the data set's .mat files")
-    parser.add_argument("--out", required=True, help="output folder for the axis logs (NAME.csv + NAME.json)")
-
-
-def run(args: argparse.Namespace) -> int:
-    """Convert and write; print one line per log."""
-    for stem in import_logs(args.kind, args.src, args.out):
-        print(f"wrote {stem}.csv (+ .json)")
-    return 0

@@ -83,6 +83,7 @@ class Output:
         return (self.path,)
 
     def fail(self, problem: str, todo: str) -> OutputError:
+        """The OutputError naming this option and path, the problem and what to do."""
         return OutputError(f"{self.option} {self.given or self.path}: {problem}; {todo}")
 
 

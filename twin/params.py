@@ -71,6 +71,7 @@ class MotorParams:
             raise ParameterError(f"{o}.pole_pairs = {self.pole_pairs!r} must be a whole number >= 1")
 
     def as_dict(self) -> dict:
+        """The motor parameters as a plain dict (SI, JSON-able)."""
         return asdict(self)
 
 
@@ -100,6 +101,7 @@ class FOPIGains:
 
     @property
     def is_integer_order(self) -> bool:
+        """True for an integer-order (PI) controller, lambda = 1."""
         return self.lam == 1.0
 
 
@@ -153,6 +155,7 @@ class CascadeGains:
         return [v[0], v[1], v[3], v[4]] if self.kind == "pi" else v
 
     def as_dict(self) -> dict:
+        """The gains as a plain dict: kp_i, ki_i, kp_s, ki_s (and lambda_i, lambda_s for FOPI)."""
         c, s = self.current, self.speed
         d = {"kp_i": c.kp, "ki_i": c.ki, "kp_s": s.kp, "ki_s": s.ki}
         if self.kind == "fopi":

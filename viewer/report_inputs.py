@@ -40,6 +40,8 @@ class Str:
 
 @dataclass(frozen=True)
 class Bool:
+    """A boolean; ``null``: None allowed."""
+
     null: bool = False
 
 

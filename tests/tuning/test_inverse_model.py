@@ -19,7 +19,7 @@ def make_log(t, columns, meta, path="synthetic"):
     """An AxisLog if twin.axislog has landed, else a stand-in with the same fields."""
     try:
         from twin.axislog import AxisLog
-    except ImportError:  # pragma: no cover - until H4's module exists
+    except ImportError:  # pragma: no cover - without twin.axislog
         return SimpleNamespace(t=t, columns=columns, meta=meta, path=path)
     return AxisLog(t=t, columns=columns, meta=meta, path=path)
 
@@ -141,7 +141,7 @@ def test_nonlinear_term_by_pso_and_held_out_predict(rng):
 
 
 def test_twin_effects_coulomb_is_detected_linear_and_fitted(rng):
-    """An H3 effect object is accepted directly; with v_eps frozen it is linear (LS, no PSO)."""
+    """A twin.effects object is accepted directly; with v_eps frozen it is linear (LS, no PSO)."""
     fx = pytest.importorskip("twin.effects")
     log = motor_log(rng, coulomb=0.15)
     eff = fx.CoulombFriction(0.1, 0.1, v_eps=0.05)

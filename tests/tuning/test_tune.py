@@ -176,7 +176,7 @@ def test_bad_input(kwargs, match, rng):
 
 def test_bad_scope():
     s = default_scope(get_plant("paper"))
-    d = s.to_dict()
+    d = s.as_dict()
     d["params"][5].update(lo=1.1, hi=1.5, value=None)
     with pytest.raises(ParameterError, match="must contain 1"):
         search_space(ParamSpace.from_dict(d), "fopi")
@@ -256,7 +256,7 @@ def test_run_job_matches_log_then_tunes(tmp_path):
     assert len(jobs) == 1 and jobs[0]["id"] == "log:ax4"
     out = run_job(jobs[0])
     assert out["status"] == "ok", out.get("error")
-    # noise-free log of the same model: matching recovers J to 1 % (H6's matcher reaches ~1e-6)
+    # noise-free log of the same model: matching recovers J to 1 % (the matcher reaches ~1e-6)
     assert out["match"]["params"]["J"] == pytest.approx(ER20C_AXIS4.J, rel=0.01)
     json.dumps(clean_json(out), allow_nan=False)  # the result is plain JSON
 

@@ -269,7 +269,7 @@ def test_stored_run_report_draws_the_twin_ghost(work, arm_log):
 
 
 def _run_demo(out: Path, json_out: Path) -> None:
-    """The demo (tuning.demo, H9) with the smallest budget it accepts."""
+    """The demo (tuning.demo) with the smallest budget it accepts."""
     demo = pytest.importorskip("tuning.demo", reason="servotwin demo (tuning.demo) is not in this tree yet")
     import argparse
 
