@@ -24,8 +24,8 @@ from twin.effects.kernels import (EP_BACKLASH_HALF_WIDTH, EP_COGGING_AMPLITUDE, 
 from twin.errors import ParameterError, UnstableError
 from twin.fractional import integrator_coefficients
 from twin.params import MotorParams, check_range
-from twin.plants import Plant
-from twin.simulate import Response
+from twin.plant_model import Plant
+from twin.response import Response
 
 
 @dataclass(frozen=True)
