@@ -99,10 +99,12 @@ class Window:
 
     @property
     def rows(self) -> int:
+        """Samples in the window (lead-in excluded)."""
         return self.stop - self.start
 
     @property
     def lead(self) -> int:
+        """Samples of lead-in before the window (replayed, never scored)."""
         return self.start - self.lead_start
 
 
