@@ -25,7 +25,7 @@ import pytest
 
 EARLIER_STORE = b"SQLite format 3\x00 an earlier demo's store: must never be deleted or changed"
 
-MATCH_DOC = {  # the fields tuning.match.MatchResult.to_json writes (values of a small run)
+MATCH_DOC = {  # the fields tuning.match.MatchResult.as_dict writes (values of a small run)
     "format": "match/1", "params": {"J": 1.6e-4, "B": 2.1e-4, "R": 0.42, "L": 1.1e-3},
     "ci95": {"J": [1.5e-4, 1.7e-4], "B": None, "R": [0.4, 0.44], "L": [1.0e-3, 1.2e-3]},
     "units": {"J": "kg m^2", "B": "N m s/rad", "R": "ohm", "L": "H"},

@@ -550,7 +550,7 @@ class TwinLoop:
         sim = self._lockstep(new_plant, gains, t, cols["vel_ref"])
         gap_new = rms(cols["vel"][m] - sim.speed[0][m]) / max(rms(cols["vel_ref"][m]), 1e-9)
         gap_i_new = rms(cols["i_q"][m] - sim.i_q[0][m])
-        doc = res.to_json()
+        doc = res.as_dict()
         rec = {"cycle": cycle, "params": res.params, "ci95": res.ci95, "train": res.train,
                "validation": res.validation, "history": list(res.history), "wall_s": res.wall_s,
                "gap_before": gap_old, "gap_after": gap_new, "nominal": res.nominal}

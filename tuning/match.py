@@ -70,6 +70,7 @@ from scipy import linalg, optimize, stats
 
 from twin.errors import DataError, LogFormatError, ParameterError
 from twin.kernel import closed_loop_batch, tracking_cost_batch
+from twin.metrics import rms
 from twin.params import CascadeGains, FOPIGains, MotorParams
 from twin.plants import Plant, get_plant
 from tuning.inverse_model import fit_inverse
@@ -123,7 +124,7 @@ class MatchResult:
     notes: tuple[str, ...] = ()
     window: dict | None = None
 
-    def to_json(self, log_path: str | None = None) -> dict:
+    def as_dict(self, log_path: str | None = None) -> dict:
         """The ``match/1`` JSON document (no NaN: null, with a note)."""
         notes = list(self.notes)
 
@@ -186,13 +187,9 @@ def effective_samples(resid: np.ndarray) -> float:
     return float(n / max(tau, 1.0))
 
 
-def _rms(x) -> float:
-    return float(np.sqrt(np.mean(np.square(x))))
-
-
 def _metrics(err: np.ndarray, ref: np.ndarray) -> dict:
-    r = _rms(ref)
-    return {"rms": _rms(err), "nrmse": _rms(err) / r if r > 0 else None}
+    r = rms(ref)
+    return {"rms": rms(err), "nrmse": rms(err) / r if r > 0 else None}
 
 
 def _interp_missing(x: np.ndarray, name: str, where: str) -> np.ndarray:
@@ -703,7 +700,7 @@ def save_result(store, run_id: int | None, result: MatchResult, source: str = ""
 
         with Store(store) as s:
             return save_result(s, run_id, result, source)
-    doc = result.to_json(source or None)
+    doc = result.as_dict(source or None)
     notes = (f"train {doc['train']}, held-out {doc['validation']}, ci95 {doc['ci95']}"
              + (f", log {source}" if source else ""))
     return int(store.save_params(run_id, "drive", doc["params"], produced_by=f"servotwin match ({result.method})",

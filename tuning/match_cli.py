@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     print(table(result, args.log))
     with outputs.staging() as stage:  # the JSON is renamed into place only after the store write succeeded
         if args.json_out:
-            stage.json("--json", result.to_json(args.log))
+            stage.json("--json", result.as_dict(args.log))
         _store(args, log, result)
     return 0
 

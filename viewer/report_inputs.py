@@ -1,6 +1,6 @@
 """The formats ``servotwin report`` reads, as declarative specs, and their validation.
 
-Each result JSON a command writes (``match/1``: :meth:`tuning.match.MatchResult.to_json`;
+Each result JSON a command writes (``match/1``: :meth:`tuning.match.MatchResult.as_dict`;
 ``gap-diagnosis/1``: ../shared/spec/gap-report.md and
 :meth:`tuning.diagnose.GapDiagnosis.to_dict`; ``tune/1`` / a single tune result and
 ``table1/1``: :mod:`tuning.table1`; ``demo/1``: :func:`tuning.demo.demo_json`) is

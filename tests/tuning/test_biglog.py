@@ -108,9 +108,9 @@ def test_match_on_windows_recovers_the_drive_and_says_which(log60):
     assert res.window["train"]["t1"] < 42.0 <= res.window["held"]["t0"]  # held-out after the 70 % split
     assert res.notes[0].startswith("log has 120,000 rows (60 s at 2000 Hz); fitted on")
     assert res.validation["nrmse"] < 3 * res.train["nrmse"] + 1e-3  # held-out at the training level
-    assert res.to_json()["window"] == res.window
+    assert res.as_dict()["window"] == res.window
     small = match_log(log60.rows(0, 20_000), rng=np.random.default_rng(0), particles=10, iterations=5)
-    assert small.window is None and small.to_json()["window"] is None
+    assert small.window is None and small.as_dict()["window"] is None
 
 
 def test_diagnose_on_windows_matches_the_drive_and_says_which(log60):

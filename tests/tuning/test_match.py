@@ -96,7 +96,7 @@ def test_purely_local_least_squares_fails_from_a_10x_off_start(log):
     worst = max(max(rel_err(r).values()) for r in results.values())
     assert worst > 0.5  # at least one start ends more than 50 % off (it stays at the start)
     assert any(not math.isfinite(r.train["rms"]) or r.train["nrmse"] > 0.1 for r in results.values())
-    doc = results[0.1].to_json("x.csv")
+    doc = results[0.1].as_dict("x.csv")
     json.dumps(doc, allow_nan=False)  # inf became null, with a note
     assert doc["train"]["rms"] is None and any("not finite" in n for n in doc["notes"])
 
@@ -259,7 +259,7 @@ def test_json_has_null_for_unidentified_parameters():
     cols = {k: v for k, v in full.columns.items() if k != "u_q"}
     res = match_log(AxisLog.from_arrays(full.t, cols, {k: v for k, v in full.meta.items() if k != "controller"}),
                     rng=rng)
-    doc = res.to_json()
+    doc = res.as_dict()
     assert doc["params"]["R"] is None and doc["params"]["L"] is None and doc["params"]["J"] > 0
     assert any("R was not identified" in n for n in doc["notes"])
     json.dumps(doc, allow_nan=False)
