@@ -14,6 +14,7 @@ it twice. ``PYTHONPATH=. python bench/bench_diagnose.py [--seed S]``.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
@@ -39,11 +40,16 @@ def main() -> None:
     wall, cpu, sel = _timed(log, a.seed)
     print(f"shipped  (decimated band, all 8 candidates): {wall:6.2f} s wall, {cpu:6.2f} s CPU -> {sel}")
     original = D.decimate_log
-    D.decimate_log = lambda lg, fc: (lg, 1)
+    # every module of the package that decimates (the pipeline, the candidates, stationarity)
+    users = [m for name, m in sorted(sys.modules.items())
+             if name.startswith("tuning.diagnose.") and getattr(m, "decimate_log", None) is original]
+    for m in users:
+        m.decimate_log = lambda lg, fc: (lg, 1)
     try:
         wall_b, cpu_b, sel_b = _timed(log, a.seed)
     finally:
-        D.decimate_log = original
+        for m in users:
+            m.decimate_log = original
     print(f"baseline (full rate, one by one):            {wall_b:6.2f} s wall, {cpu_b:6.2f} s CPU -> {sel_b}")
     print(f"ratio baseline / shipped: {wall_b / wall:.1f}x wall, {cpu_b / cpu:.1f}x CPU; "
           f"target <= 10 s wall: {'met' if wall <= 10 else 'NOT met'}")

@@ -25,7 +25,7 @@ not matched or diagnosed whole; at or below it nothing changes. Above it:
    matcher's 1 s global stage takes the most informative second of the training window by
    the same rule (a long window may open with a standstill). The
    stationarity of the plant between the two windows is then checked by the diagnosis as
-   for any log (``tuning.diagnose._stationarity``).
+   for any log (``tuning.diagnose.stationarity``).
 
 The choice is reported as a sentence (``Windows.message``) and a JSON object
 (``Windows.as_dict``) by ``servotwin match`` and ``servotwin diagnose``.

@@ -18,7 +18,7 @@ docs/diagnosis.md): a resonance of 40-250 Hz lies above the gap's band on the co
 channel (half the current loop's bandwidth) or at its edge, where the flexible load
 changes the rigid model's effort by ~(f / f0)^2 only. In a wider band the current's
 measurement noise and the encoder's acceleration noise hide it; the forward evidence band
-(``tuning.evidence_band``: the true current rebuilt from u_q predicting the band-passed
+(``tuning.diagnose.evidence.band``: the true current rebuilt from u_q predicting the band-passed
 motor position) does not.
 
 :func:`flexibility_evidence` fits 1 / J (linear) and (f0, zeta, rho) (grid, then a bounded
@@ -37,7 +37,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import optimize, stats
 
-from tuning.evidence_band import MIN_PERIODS, OBS_FRACTION, EvidenceBand, observed_current
+from tuning.diagnose.evidence.band import MIN_PERIODS, OBS_FRACTION, EvidenceBand, observed_current
 
 EVIDENCE_BANDS = (1 / 10, 1 / 5)  # upper edges of the evidence band [fraction of the sample rate]
 ZETAS = (0.01, 0.02, 0.04, 0.08, 0.15)  # grid of damping ratios [-] (gear compliances: lightly damped)

@@ -2,7 +2,7 @@
 band-passed motor position it predicts (output error).
 
 Used where the command channel hides an effect of the load beyond the gear: the gear
-compliance (``tuning.flexibility``) and the play (``tuning.play``). Why this channel
+compliance (``tuning.diagnose.evidence.flexibility``) and the play (``tuning.diagnose.evidence.play``). Why this channel
 (H18, docs/diagnosis.md):
 
 1. the current MEASUREMENT noise: the drive's loop follows the measured current, so the

@@ -1,4 +1,4 @@
-"""Tests of the flexibility evidence (tuning.flexibility) against closed forms and seeded benchmark logs."""
+"""Tests of the flexibility evidence (tuning.diagnose.evidence.flexibility) against closed forms and seeded benchmark logs."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from tuning.evidence_band import observed_current
-from tuning.flexibility import flexibility_evidence, resonance_highpass
+from tuning.diagnose.evidence.band import observed_current
+from tuning.diagnose.evidence.flexibility import flexibility_evidence, resonance_highpass
 
 
 def test_resonance_highpass_is_the_continuous_filter_on_a_sum_of_sines():
@@ -110,7 +110,7 @@ def test_near_resonance_rms_is_the_sines_rms_within_an_octave_only():
     # a sine of amplitude A with a whole number of periods has rms A / sqrt(2) (closed form)
     # and all its power in one periodogram bin: inside the octave band around f0 it is
     # counted whole, outside not at all (up to rounding: bounds 1e-9 relative)
-    from tuning.flexibility import _near_resonance
+    from tuning.diagnose.evidence.flexibility import _near_resonance
 
     dt, n, f0 = 1 / 4000, 4000, 100.0
     t = np.arange(n) * dt

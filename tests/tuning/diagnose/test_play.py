@@ -1,4 +1,4 @@
-"""Tests of backlash's evidence on the forward band (tuning.play) on seeded benchmark logs."""
+"""Tests of backlash's evidence on the forward band (tuning.diagnose.evidence.play) on seeded benchmark logs."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from tuning.play import PlayEvidence, play_evidence
+from tuning.diagnose.evidence.play import PlayEvidence, play_evidence
 
 
 def _evidence(label: str, seed: int, index: int) -> tuple[dict, PlayEvidence]:
@@ -60,7 +60,7 @@ def test_rigid_response_is_the_band_of_another_torque_exactly():
     # EvidenceBand.rigid_response(x) must be what a band built on x as its own torque predicts
     # (the play basis is passed through the part's band without filtering the position again):
     # the same filters and FFTs, so equal to rounding (bound 1e-12 relative)
-    from tuning.evidence_band import EvidenceBand
+    from tuning.diagnose.evidence.band import EvidenceBand
 
     rng = np.random.default_rng(0)
     n, dt = 8000, 2.5e-4

@@ -12,7 +12,7 @@ A rigid model (J = J_motor + J_load) is then off by ``J_load (acc_load - acc)``
 :func:`play_evidence` judges that form where the command channel's band is too narrow for
 the impacts (fs / 20 at 2 kHz, or half the current loop's bandwidth: there the TRUE shaft
 torque removed < 20 % of the gap on 4 of 12 development logs): on the evidence band of
-``tuning.evidence_band`` (the current rebuilt from u_q, the band-passed motor POSITION
+``tuning.diagnose.evidence.band`` (the current rebuilt from u_q, the band-passed motor POSITION
 predicted from it, output error, fs / 10). The basis b is computed from the measured
 motion, so its encoder noise is integrated twice on the way to the position, not
 amplified as an acceleration regressor in a wide band would be.
@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 from scipy import optimize, signal, stats
 
-from tuning.evidence_band import MIN_PERIODS, OBS_FRACTION, EvidenceBand, observed_current
+from tuning.diagnose.evidence.band import MIN_PERIODS, OBS_FRACTION, EvidenceBand, observed_current
 
 PLAY_EVIDENCE_BAND = 1 / 10  # upper edge of the play's evidence band, and its motion's [fraction of the sample rate]
 HELD_WINDOWS = 8  # the held-out score: the median of the reductions in this many equal windows

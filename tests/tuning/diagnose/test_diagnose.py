@@ -10,7 +10,7 @@ import pytest
 
 from servotwin.cli import main as cli_main
 from tuning.diagnose import FORMAT, SignificanceRule, check_suitable, diagnose, f_test, format_summary, write_report
-from tuning.diagnose import _voltage_delay  # the delay evidence, tested against a closed form
+from tuning.diagnose.candidates.delay import fit_voltage_delay  # the delay evidence, tested against a closed form
 from twin.axislog import AxisLog, write_axis_log
 from twin.errors import DataError, ParameterError
 
@@ -77,7 +77,7 @@ def _rl_log(delay, T=8000, dt=2.5e-4, seed=0):
 def test_voltage_delay_recovers_a_known_delay_and_finds_none_without():
     log = _rl_log(1e-3)
     tr, he = log.split(0.7)
-    vd = _voltage_delay(tr, he, 3e-3)
+    vd = fit_voltage_delay(tr, he, 3e-3)
     # 4 samples exactly; the bounded refinement stops at 0.02 samples and the filtered, spline-
     # derived equation is exact for this noise-free RL circuit: within 0.1 sample (25 us)
     # (measured: 1.0012 ms), R and L within 1 % / 2 % (measured: 0.002 % / 0.07 %)
@@ -85,7 +85,7 @@ def test_voltage_delay_recovers_a_known_delay_and_finds_none_without():
     assert vd.R == pytest.approx(0.9, rel=0.01) and vd.L == pytest.approx(3e-3, rel=0.02)
     assert vd.reduction > 0.9  # the delay is all of the voltage-equation residual (measured 99 %)
     log0 = _rl_log(0.0)
-    vd0 = _voltage_delay(*log0.split(0.7), 3e-3)
+    vd0 = fit_voltage_delay(*log0.split(0.7), 3e-3)
     assert vd0.reduction < 0.05  # no delay: nothing to remove beyond the significance rule's 5 %
 
 
@@ -225,7 +225,7 @@ def test_gap_benchmark_refuses_bad_arguments_before_generating_anything():
     import sys
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[3]
     env = dict(os.environ, PYTHONPATH=str(root))
     for args, says in ((["--rate", "10"], "--rate within 250-100000 Hz"), (["--jobs", "0"], "--jobs must be >= 1"),
                        (["--effects", "friction"], "unknown label(s) friction"),
@@ -257,7 +257,7 @@ def test_reduced_gap_benchmark_one_log_per_effect():
 
 
 def test_play_basis_flight_and_impact_match_constant_acceleration_reversal():
-    from tuning.play import play_basis
+    from tuning.diagnose.evidence.play import play_basis
     # Motor at +a then -a (a torque reversal at t0 = 0.5 s): the load, pressed against the
     # + side by the first sample's acceleration, coasts at v0 from t0 while the motor
     # crosses the play: relative travel a (t - t0)^2 / 2 reaches the width after
@@ -301,13 +301,13 @@ def test_backlash_play_width_and_load_inertia_on_a_benchmark_log():
 
 
 def test_two_mass_split_is_three_times_the_speed_loop_bandwidth():
-    from tuning.diagnose import _two_mass_split
+    from tuning.diagnose.forms import two_mass_split
     meta = {"controller": {"speed": {"kp": 0.02}}}
     J, fc = 3e-4, 200.0
     # closed form 3 kp / (2 pi J) = 31.83 Hz, inside the clamp [0.03, 0.5] f_c (exact arithmetic)
-    assert _two_mass_split(meta, J, fc) == pytest.approx(3 * 0.02 / (2 * math.pi * J), rel=1e-12)
-    assert _two_mass_split({"controller": {"speed": {"kp": 10.0}}}, J, fc) == 0.5 * fc  # clamped
-    assert _two_mass_split({}, J, fc) == 0.1 * fc  # no speed-loop gain in the log
+    assert two_mass_split(meta, J, fc) == pytest.approx(3 * 0.02 / (2 * math.pi * J), rel=1e-12)
+    assert two_mass_split({"controller": {"speed": {"kp": 10.0}}}, J, fc) == 0.5 * fc  # clamped
+    assert two_mass_split({}, J, fc) == 0.1 * fc  # no speed-loop gain in the log
 
 
 @pytest.mark.slow
@@ -332,7 +332,7 @@ def test_backlash_found_on_the_evidence_band_where_the_command_channel_misses_it
     from bench.gap_benchmark import log_rng, make_log
     # benchmark seed 1002, 5th backlash log (development seed; 4 kHz, play 0.143 rad, J_load
     # 5.4e-5 kg m^2): the command channel's play form removes -4 % held-out (missed before);
-    # on the forward evidence band (tuning.play) the play removes 27 % (rule: 20 %), width
+    # on the forward evidence band (tuning.diagnose.evidence.play) the play removes 27 % (rule: 20 %), width
     # 0.137 rad (0.96x), J_load 6.0e-5 (1.1x). Bounds: width 15 % (the scan's grid steps 36 %,
     # refined), J_load 40 % (its interval on this log is about +-20 %)
     log = make_log("backlash", log_rng(1002, "backlash", 4))
@@ -485,19 +485,19 @@ def test_play_at_the_scans_lower_edge_is_no_backlash():
 
 
 def test_band_is_raised_for_a_short_part_or_the_log_is_refused_with_what_to_do():
-    from tuning.diagnose import _band_for_parts, _decimation_fits
+    from tuning.diagnose.signals import band_for_parts, decimation_fits
 
     # a 4 s log at 1 kHz, band narrowed to fs / 80 = 12.5 Hz: its 1.2 s held-out part needs
     # 2 * ceil(2 / (12.5 * 1e-3)) + 50 * 20 = 1320 samples (decimate_log's rule, exact)
-    assert not _decimation_fits(1200, 1e-3, 12.5) and _decimation_fits(1321, 1e-3, 12.5)
+    assert not decimation_fits(1200, 1e-3, 12.5) and decimation_fits(1321, 1e-3, 12.5)
     notes = []
-    f = _band_for_parts(12.5, 50.0, 1200, 1e-3, notes)
+    f = band_for_parts(12.5, 50.0, 1200, 1e-3, notes)
     # the smallest step of 5 % that fits: 12.5 * 1.05^k, k = 2 (13.78 Hz: 2 * 146 + 50 * 18 = 1192)
-    assert f == pytest.approx(12.5 * 1.05 ** 2, rel=1e-12) and _decimation_fits(1200, 1e-3, f)
+    assert f == pytest.approx(12.5 * 1.05 ** 2, rel=1e-12) and decimation_fits(1200, 1e-3, f)
     assert "band raised from 12.5" in notes[0]
-    assert _band_for_parts(12.5, 50.0, 4000, 1e-3, []) == 12.5  # long enough: unchanged
+    assert band_for_parts(12.5, 50.0, 4000, 1e-3, []) == 12.5  # long enough: unchanged
     with pytest.raises(DataError, match="too short for the gap's 12.5 Hz band.*longer log.*--holdout"):
-        _band_for_parts(12.5, 14.0, 600, 1e-3, [])
+        band_for_parts(12.5, 14.0, 600, 1e-3, [])
 
 
 def test_no_delay_is_claimed_on_a_replayed_current_loop_without_u_q():

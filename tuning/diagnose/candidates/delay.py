@@ -1,0 +1,232 @@
+"""The delay candidate: with ``u_q``, ``i_q`` and ``motor.ke``, chosen and judged on the voltage
+equation and replayed in the current loop; otherwise the effort channel shifted in time."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+
+from tuning.diagnose.candidates.base import ChannelCandidate
+from tuning.diagnose.command import CommandLoop
+from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
+from tuning.diagnose.forms import Context, Form
+from tuning.diagnose.result import CandidateResult
+from tuning.diagnose.rules import SignificanceRule, f_test
+from tuning.diagnose.signals import decimate_log, filled, rms, with_channel
+from tuning.inverse_model import _intervals, filtered_motion
+from twin.axislog import AxisLog
+from twin.effects import delay_signal
+from twin.errors import DataError
+
+
+def delay_form(ctx: Context, d: float, scanned: int) -> Form:
+    """The effort channel delayed by ``d`` [s] (``delay_signal``)."""
+    ch = ctx.channel
+
+    def transform(log: AxisLog, which: str) -> AxisLog:
+        x = np.asarray(log.columns[ch], dtype=float)
+        return with_channel(log, ch, delay_signal(x, [d], ctx.dt)[0])
+
+    return Form("delay", (), transform, k=1, scanned=scanned, physical=lambda P: {"delay": d},
+                 scan_value={"delay": d})
+
+
+def command_delay_form(ev: Evaluator, d: float, scanned: int, loop: CommandLoop | None = None) -> Form:
+    """Command channel: the voltage applied d late inside the current loop, R and L re-matched
+    with the same delay (else L absorbs the lag) unless ``loop`` is given, replayed on both logs."""
+    loop = ev.loop.rematched(ev.raw_train, d) if loop is None else loop
+    views = {}
+    for which, raw in (("train", ev.raw_train), ("held", ev.raw_held)):
+        i = loop.replay(raw, None, d, ev.warmups.get(which))[0]
+        scale = float(np.nanmax(np.abs(raw.columns["i_q_ref"]))) + 1e-9
+        if not (np.all(np.isfinite(i)) and np.max(np.abs(i)) < 10 * scale):
+            return None  # this delay makes the logged (stable) current loop unstable: not a candidate
+        cols = {c: raw.columns[c] for c in ("pos", "vel") if raw.has(c)}
+        cols["i_q"] = i
+        views[which] = decimate_log(AxisLog.from_arrays(raw.t, cols, raw.meta), ev.cutoff_hz)[0].columns["i_q"]
+
+    def transform(log: AxisLog, which: str) -> AxisLog:
+        return with_channel(log, "i_q", views[which])
+
+    return Form("delay", (), transform, k=1, scanned=scanned,
+                 physical=lambda P: {"delay": d, "R": loop.R, "L": loop.L}, scan_value={"delay": d},
+                 replaces_channel=True)
+
+
+# band of the voltage equation for the delay [fraction of the sample rate]: a delay shifts the
+# phase at every frequency, while resonances, gear impacts and the hold/spline approximation
+# of di/dt near fs / 20 mimic a shift there (benchmark: up to 31 % "delay" on a flexibility
+# log at fs / 20, <= 3 % at fs / 40, real delays 50-95 % at both)
+VOLTAGE_BAND = 1 / 40
+MIN_DELAY_SAMPLES = 0.1  # shorter shifts lie within the hold / spline approximation of di/dt [samples]
+
+
+@dataclass(frozen=True)
+class VoltageDelay:
+    """Delay evidence from the voltage equation u_q(t - d) = R i_q + L di_q/dt + Ke w (step 3).
+
+    A command delay d_c (and a measurement delay d_m of i_q and w) shifts the logged u_q
+    against the measured current by d = d_c + d_m; fitted WITHOUT d, R and L absorb part
+    of it, and the replayed current loop then mimics the lag in the effort channel (which
+    hides it there). So d is chosen on the training voltage equation (R, L re-fitted at
+    every d: grid, then bounded refinement), in the band fs / 40 (``VOLTAGE_BAND``), and
+    scored by the held-out voltage-equation rms with the training R, L, d against the
+    training R, L without delay.
+    """
+
+    delay: float  # [s]
+    R: float  # [ohm] at that delay
+    L: float  # [H] at that delay
+    rms_before: float  # held-out voltage-equation rms, no delay [V]
+    rms_after: float  # held-out, with the delay [V]
+    rss0: float  # training residual sums of squares without / with the delay [V^2]
+    rss1: float
+    n_eff: float  # training samples counted by the noise bandwidth
+    scanned: int  # grid points (Bonferroni factor)
+    R_ci: tuple = (-math.inf, math.inf)  # 95 % intervals of R [ohm] and L [H] at that delay (training)
+    L_ci: tuple = (-math.inf, math.inf)
+
+    @property
+    def reduction(self) -> float:
+        """Held-out reduction of the voltage-equation rms by the delay [-]."""
+        return 1.0 - self.rms_after / self.rms_before if self.rms_before > 0 else 0.0
+
+
+def has_voltage_equation(log: AxisLog) -> bool:
+    """The log carries what the voltage equation needs: ``u_q``, ``i_q`` and ``motor.ke``."""
+    return log.has("u_q") and log.has("i_q") and dict(log.meta.get("motor") or {}).get("ke") is not None
+
+
+def voltage_equation(log: AxisLog, d: float, band: float = VOLTAGE_BAND):
+    """Filtered voltage equation of a full-rate log with u_q applied ``d`` [s] late: (A, target, n_eff)."""
+    dt = float(np.median(np.diff(log.t)))
+    if d > 0:
+        log = with_channel(log, "u_q", delay_signal(filled(log.columns["u_q"]), [d], dt)[0])
+    s = filtered_motion(log, band / dt)
+    if s.u_q is None:
+        return None
+    ke = float(dict(log.meta.get("motor") or {})["ke"])
+    return np.column_stack([s.i_q, s.di_q]), s.u_q - ke * s.w_motor, s.t.size * min(1.0, 2.0 * s.cutoff_hz * s.dt)
+
+
+def fit_voltage_delay(train: AxisLog, held: AxisLog, d_max: float, band: float = VOLTAGE_BAND) -> VoltageDelay | None:
+    """The delay that best closes the training voltage equation, scored on held-out (None: no u_q)."""
+    dt = float(np.median(np.diff(train.t)))
+
+    def rss(d: float, ci: bool = False):
+        eq = voltage_equation(train, d, band)
+        if eq is None:
+            return None
+        a, y, n_eff = eq
+        coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+        r = y - a @ coef
+        if ci:  # the inverse model's intervals (correlated residuals: N_eff samples)
+            return _intervals(a, r, coef, n_eff / y.size, ("R", "L"))
+        return float(r @ r), coef, n_eff
+
+    base = rss(0.0)
+    if base is None:
+        return None
+    grid = np.unique(np.concatenate([np.arange(1, 8) * 0.25 * dt, np.geomspace(2 * dt, max(16 * dt, d_max), 14)]))
+    vals = [rss(float(d))[0] for d in grid]
+    k = int(np.argmin(vals))
+    lo, hi = (grid[k - 1] if k > 0 else 0.0), (grid[k + 1] if k + 1 < grid.size else grid[k])
+    best = float(grid[k])
+    if hi > lo:
+        opt = optimize.minimize_scalar(lambda d: rss(float(d))[0], bounds=(lo, hi), method="bounded",
+                                       options={"xatol": 0.02 * dt})
+        if opt.fun < vals[k]:
+            best = float(opt.x)
+    rss1, coef1, _ = rss(best)
+    ci = rss(best, ci=True)
+
+    def held_rms(d: float, coef: np.ndarray) -> float:
+        a, y, _ = voltage_equation(held, d, band)
+        return rms(y - a @ coef)
+
+    return VoltageDelay(best, float(coef1[0]), float(coef1[1]), held_rms(0.0, base[1]), held_rms(best, coef1),
+                         base[0], rss1, base[2], grid.size, ci["R"] or (-math.inf, math.inf),
+                         ci["L"] or (-math.inf, math.inf))
+
+
+def try_voltage_delay(ctx, ev, selected, current: Scored, rule: SignificanceRule, notes: list):
+    """The delay candidate of the command channel: chosen and judged on the voltage equation
+    (``VoltageDelay``), then added to the effort model as the loop's voltage applied late."""
+    if ev.cache.voltage_delay is None:
+        ev.cache.voltage_delay = fit_voltage_delay(ev.raw_train, ev.raw_held, max(12 * ctx.dt_log, 3e-3)) or False
+    vd = ev.cache.voltage_delay
+    if vd is False:
+        return CandidateResult("delay", {}, None, None, False, reason="no voltage equation (u_q) to fit"), None, None
+    form = None
+    if ev.loop is not None:  # the loop re-matched with the delay; if that replays unstable, the datasheet loop
+        form = command_delay_form(ev, vd.delay, vd.scanned) or \
+            command_delay_form(ev, vd.delay, vd.scanned, loop=ev.loop_design)
+    if form is None:
+        # measured i_q (a delay of every measured signal leaves the effort-motion relation as it
+        # is), or no stable replay with it: the delay is kept on the voltage equation's evidence
+        form = Form("delay", (), k=1, scanned=vd.scanned, physical=lambda P: {"delay": vd.delay},
+                     scan_value={"delay": vd.delay})
+    sc = ev.evaluate(selected + [form])
+    red = vd.reduction
+    p = min(1.0, f_test(vd.rss0, vd.rss1, 1, vd.n_eff, 3) * vd.scanned)
+    params = {"delay": vd.delay, "R": vd.R, "L": vd.L, "voltage_rms_before": vd.rms_before,
+              "voltage_rms_after": vd.rms_after,
+              "effort_reduction": 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else 0.0}
+    reasons = []
+    need = max(rule.min_reduction, rule.min_reduction_voltage_delay)
+    if red < need:
+        reasons.append(f"held-out voltage-equation reduction {red:.1%} < {need:.0%}")
+    if p >= rule.alpha:
+        reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (voltage equation)")
+    if vd.delay < MIN_DELAY_SAMPLES * ctx.dt_log:
+        reasons.append(f"delay {vd.delay:.3g} s < {MIN_DELAY_SAMPLES:g} sample: within the hold / spline "
+                       "model of the voltage equation, not resolvable")
+    # non-physical only when the data say so (the rule's (c), as for friction): an interval
+    # wholly below 0. At a constant speed di/dt is barely excited and L's estimate can fall
+    # slightly below 0 while the delay is well determined (a seed-7 benchmark log: d = 0.584 ms
+    # for a true 0.583 ms, 73 % of the voltage equation's residual, L = -0.1 mH)
+    if vd.R_ci[1] < 0 or vd.L_ci[1] < 0:
+        reasons.append(f"R = {vd.R:.3g} ohm, L = {vd.L:.3g} H at this delay: non-physical (95 % interval "
+                       f"below 0)")
+    res = CandidateResult("delay", params, sc.rms_held, params["effort_reduction"], not reasons, p, None,
+                          "; ".join(reasons), evidence=red)
+    return res, sc, form
+
+
+class DelayCandidate(ChannelCandidate):
+    """Delay: on the voltage equation when the log has one, else the channel shifted in time."""
+
+    effect = "delay"
+
+    def forms(self, ctx, ev, selected, current):
+        """The best delay of a grid by training residual: the replayed loop's voltage applied late
+        (command channel with u_q), or the effort channel shifted (measured channel)."""
+        if ev.loop is not None and ev.raw_train.has("u_q"):
+            # drive delays: a fraction of a sample up to a few ms (computation, PWM, fieldbus)
+            grid = np.unique(np.concatenate([np.array([0.5, 1.0, 1.5]) * ctx.dt_log,
+                                             np.geomspace(2 * ctx.dt_log, max(12 * ctx.dt_log, 3e-3), 10)]))
+            forms = [f for f in (command_delay_form(ev, float(d), grid.size) for d in grid) if f is not None]
+            if not forms:
+                return None, None
+            return scan_forms(ev, selected, forms)
+        if ev.loop is not None:
+            # the channel is the current loop replayed with the DATASHEET R, L (no u_q to re-match
+            # them): a shift of it mimics their error. Measured with u_q dropped from benchmark logs
+            # (seed 9302): effect-free logs 8.5-20 % "delay", true delays 7-19 %: no rule separates them
+            raise DataError("without u_q a delay of the replayed current loop cannot be told from the error of its "
+                            "datasheet R, L; log u_q (or pass a log without i_q_ref: the measured current is then "
+                            "the channel)")
+        d_max = max(20 * ctx.dt_log, 0.5 / ctx.fc)
+        grid = np.unique(np.concatenate([np.arange(1, 9) * 0.25 * ctx.dt_log,
+                                         np.geomspace(2.5 * ctx.dt_log, d_max, 12)]))
+        f, sc = scan_forms(ev, selected, [delay_form(ctx, float(d), grid.size) for d in grid])
+        return f, sc
+
+    def judge(self, ctx, ev, selected, current, rule, notes):
+        """See :class:`~tuning.diagnose.candidates.base.Candidate`."""
+        if has_voltage_equation(ev.raw_train):
+            return try_voltage_delay(ctx, ev, selected, current, rule, notes)
+        return super().judge(ctx, ev, selected, current, rule, notes)

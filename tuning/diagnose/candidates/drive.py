@@ -1,0 +1,77 @@
+"""What the forward evidence band (``tuning.diagnose.evidence``) needs of a log, shared by the
+backlash and flexibility candidates: the winding's R, L, the applied voltage (a delay the
+voltage equation shows applied first) and the lowest load frequency."""
+
+from __future__ import annotations
+
+import math
+
+from tuning.diagnose.candidates.delay import MIN_DELAY_SAMPLES, fit_voltage_delay, has_voltage_equation
+from tuning.diagnose.evaluator import Evaluator, Scored
+from tuning.diagnose.forms import Context
+from tuning.diagnose.rules import SignificanceRule
+from tuning.diagnose.signals import filled
+from tuning.inverse_model import fit_inverse
+from twin.effects import delay_signal
+
+
+def flex_split(ev: Evaluator, ctx: Context) -> float:
+    """Lowest load frequency [Hz] of the flexibility evidence: 3x the speed loop's bandwidth
+    kp kt / (2 pi J) (``controller.speed.kp`` in A/(rad/s) on an ``i_q`` log; ``two_mass_split``
+    leaves out kt: its split lies 1 / kt higher, above some benchmark compliances), the
+    two-mass split otherwise. Both are tried (``flexibility_evidence``), the better on training."""
+    meta = dict(ev.raw_train.meta or {})
+    try:
+        kp = float(meta["controller"]["speed"]["kp"]) * float(meta["motor"]["kt"])
+    except (KeyError, TypeError, ValueError):
+        return ctx.f_split
+    if not (math.isfinite(kp) and kp > 0 and ctx.J > 0):
+        return ctx.f_split
+    return float(min(max(3.0 * kp / (2 * math.pi * ctx.J), 0.03 * ctx.fc), 0.5 * ctx.fc))
+
+
+def flex_inputs(ev: Evaluator) -> dict | None:
+    """What the forward flexibility evidence needs: pos, i_q, u_q and motor.ke, kt in the log,
+    R, L of the winding (the current loop's re-matched ones, else the voltage equation's)."""
+    tr = ev.raw_train
+    motor = dict(dict(tr.meta or {}).get("motor") or {})
+    if not all(lg.has(c) for lg in (tr, ev.raw_held) for c in ("pos", "i_q", "u_q")) or \
+            motor.get("ke") is None or motor.get("kt") is None:
+        return None
+    if ev.cache.winding is None:
+        if ev.loop is not None:
+            R, L = ev.loop.R, ev.loop.L
+        else:
+            el = fit_inverse(tr).params
+            R, L = el.get("R", 0.0), el.get("L", 0.0)
+        ev.cache.winding = (R, L) if R > 0 and L > 0 else False
+    if ev.cache.winding is False:
+        return None
+    return {"R": ev.cache.winding[0], "L": ev.cache.winding[1], "ke": float(motor["ke"]), "kt": float(motor["kt"])}
+
+
+def evidence_inputs(ctx, ev, current: Scored, rule: SignificanceRule) -> dict:
+    """The forward evidence band's inputs (flexibility, backlash), computed once per log:
+    pos, i_q, u_q of both parts at the log rate and the drive (dt, R, L, ke, kt, b = B / J).
+
+    The current is rebuilt from the APPLIED voltage: a delay the voltage equation shows
+    (the delay candidate's evidence: >= min_reduction held-out, >= MIN_DELAY_SAMPLES) is
+    applied to u_q first, with that fit's R, L (a delayed voltage otherwise makes the
+    rebuilt current lead the motion: measured 37 % "flexibility" on a delay log)."""
+    if ev.cache.evidence is None:
+        inp = flex_inputs(ev)
+        R, L, d = inp["R"], inp["L"], 0.0
+        if ev.cache.voltage_delay is None and has_voltage_equation(ev.raw_train):
+            ev.cache.voltage_delay = fit_voltage_delay(ev.raw_train, ev.raw_held, max(12 * ctx.dt_log, 3e-3)) or False
+        vd = ev.cache.voltage_delay
+        if vd and vd.reduction >= rule.min_reduction and vd.delay >= MIN_DELAY_SAMPLES * ctx.dt_log \
+                and vd.R > 0 and vd.L > 0:
+            R, L, d = vd.R, vd.L, vd.delay
+        b = max(float(current.fit.params.get("B", 0.0)) / ctx.J, 0.0)
+        cols = [{c: filled(lg.columns[c]) for c in ("pos", "i_q", "u_q")} for lg in (ev.raw_train, ev.raw_held)]
+        if d > 0:
+            for c in cols:
+                c["u_q"] = delay_signal(c["u_q"], [d], ctx.dt_log)[0]
+        ev.cache.evidence = {"train": cols[0], "held": cols[1], "delay": d,
+                       "drive": {"dt": ctx.dt_log, "R": R, "L": L, "ke": inp["ke"], "kt": inp["kt"], "b": b}}
+    return ev.cache.evidence

@@ -1,0 +1,113 @@
+"""The saturation candidate: the effort channel clipped at a scanned limit, or on the command
+channel the replayed loop's voltage clipped (scanned and refined)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import optimize
+
+from tuning.diagnose.candidates.base import ChannelCandidate
+from tuning.diagnose.command import command_view
+from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
+from tuning.diagnose.forms import Context, Form
+from tuning.diagnose.signals import decimate_log, with_channel
+from twin.axislog import AxisLog
+from twin.effects import saturate_signal
+from twin.errors import DataError, ParameterError
+
+
+def saturation_form(ctx: Context, limit: float, scanned: int) -> Form:
+    """Effort channel clipped at +-limit: a logged command beyond it produced only the limit."""
+    ch = ctx.channel
+
+    def transform(log: AxisLog, which: str) -> AxisLog:
+        x = np.asarray(log.columns[ch], dtype=float)
+        return with_channel(log, ch, saturate_signal(x, [limit])[0])
+
+    key = "i_max" if ch == "i_q" else "effort_max"
+    return Form("saturation", (), transform, k=1, scanned=scanned, physical=lambda P: {key: limit},
+                 scan_value={"limit": limit}, replaces_channel=True)
+
+
+def voltage_saturation_form(ev: Evaluator, u_max: float, scanned: int) -> Form:
+    """Command channel: the nominal current loop replayed with its voltage clipped at u_max."""
+    views = {}
+    for which, raw in (("train", ev.raw_train), ("held", ev.raw_held)):
+        views[which] = decimate_log(command_view(raw, ev.loop, u_max, warmup=ev.warmups.get(which)),
+                                    ev.cutoff_hz)[0].columns["i_q"]
+
+    def transform(log: AxisLog, which: str) -> AxisLog:
+        return with_channel(log, "i_q", views[which])
+
+    return Form("saturation", (), transform, k=1, scanned=scanned, physical=lambda P: {"u_max": u_max},
+                 scan_value={"u_max": u_max}, replaces_channel=True)
+
+
+def voltage_saturation_scan(ev: Evaluator, selected: list[Form]) -> tuple[Form, Scored]:
+    """The voltage limit u_max of the replayed current loop: grid, then bounded refinement.
+
+    Grid: 0.5-0.95 of the unclipped replay's peak voltage on training, plus the largest
+    |u_q| the log itself shows on training (a clamped command plateaus there). Then a
+    bounded scalar search between the best point's neighbours, by TRAINING rss. The limit
+    must be found finely: where the drive runs at the limit, the current is set by the
+    headroom u_max - Ke w - R i, a few % of u_max (a grid point 1.4 % below the true limit
+    left a 25 V limit at 64 rad/s, 89 % of the held-out part at the limit, with no headroom:
+    held-out -115 %, a seed-83 benchmark log). Bonferroni factor: the grid's size.
+    """
+    u_peak = float(np.max(np.abs(ev.loop.replay(ev.raw_train, warmup=ev.warmups.get("train"))[1])))
+    grid = u_peak * np.array([0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95])
+    if ev.raw_train.has("u_q"):
+        u_log = float(np.nanmax(np.abs(ev.raw_train.columns["u_q"])))
+        if 0.3 * u_peak < u_log < u_peak:
+            grid = np.append(grid, u_log)
+    grid = np.unique(grid)
+    n = grid.size
+    scored = {}
+
+    def fit(u: float):
+        if u not in scored:
+            form = voltage_saturation_form(ev, u, n)
+            scored[u] = (form, ev.evaluate(selected + [form]))
+        return scored[u]
+
+    rss = []
+    for u in grid:
+        try:
+            rss.append(fit(float(u))[1].rss_train)
+        except (DataError, ParameterError):
+            rss.append(math.inf)
+    k = int(np.argmin(rss))
+    if not math.isfinite(rss[k]):
+        raise DataError("no voltage limit of the grid could be fitted")
+    lo, hi = float(grid[max(k - 1, 0)]), float(grid[min(k + 1, n - 1)])
+
+    def cost(u: float) -> float:
+        try:
+            return fit(float(u))[1].rss_train
+        except (DataError, ParameterError):
+            return math.inf
+    if hi > lo:
+        optimize.minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3 * lo, "maxiter": 12})
+    best = min(scored, key=lambda u: scored[u][1].rss_train)
+    return scored[best]
+
+
+class SaturationCandidate(ChannelCandidate):
+    """Saturation: the replayed loop's voltage limit on the command channel, else the channel's."""
+
+    effect = "saturation"
+
+    def forms(self, ctx, ev, selected, current):
+        """The best limit of a grid by training residual (None when the channel is all zero)."""
+        if ev.loop is not None:
+            return voltage_saturation_scan(ev, selected)
+        raw = np.abs(np.asarray(ev.train.columns[ctx.channel], dtype=float))
+        raw = raw[np.isfinite(raw)]
+        qs = np.quantile(raw, [0.90, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995])
+        grid = np.unique(qs[qs > 0])
+        if grid.size == 0:
+            return None, None
+        f, sc = scan_forms(ev, selected, [saturation_form(ctx, float(s), grid.size) for s in grid])
+        return f, sc
