@@ -9,6 +9,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
+from tuning.diagnose.rules import UNSTABLE_REPLAY
 from tuning.diagnose.signals import filled, with_channel
 from tuning.inverse_model import fit_inverse
 from twin.axislog import AxisLog
@@ -136,14 +137,14 @@ def command_view(log: AxisLog, loop: CommandLoop, u_max: float | None = None, de
 
 def stable_views(train: AxisLog, held: AxisLog, loop: CommandLoop, loop_h: CommandLoop,
                   warmups: dict | None = None):
-    """Command views of both logs, or None if a replay is unstable (non-finite or > 10x the reference).
+    """Command views of both logs, or None if a replay is unstable (non-finite or > ``UNSTABLE_REPLAY`` x the reference).
     ``warmups``: {"train", "held"}: what precedes each in time (``CommandLoop.replay``)."""
     out = []
     warmups = warmups or {}
     for log, lp, warm in ((train, loop, warmups.get("train")), (held, loop_h, warmups.get("held"))):
         i = lp.replay(log, warmup=warm)[0]
         scale = float(np.nanmax(np.abs(log.columns["i_q_ref"]))) + 1e-9
-        if not (np.all(np.isfinite(i)) and np.max(np.abs(i)) < 10 * scale):
+        if not (np.all(np.isfinite(i)) and np.max(np.abs(i)) < UNSTABLE_REPLAY * scale):
             return None
         cols = {c: log.columns[c] for c in ("pos", "vel") if log.has(c)}
         cols["i_q"] = i

@@ -9,6 +9,7 @@ from typing import Callable
 
 import numpy as np
 
+from tuning.diagnose.rules import SPLIT_DEFAULT, split_frequency
 from tuning.diagnose.signals import zero_phase_rows
 from tuning.inverse_model import InverseFit, TorqueTerm
 from twin.axislog import AxisLog
@@ -53,8 +54,8 @@ def two_mass_split(meta: dict, J: float, fc: float) -> float:
     except (KeyError, TypeError, ValueError):
         kp = float("nan")
     if math.isfinite(kp) and kp > 0 and J > 0:
-        return float(min(max(3.0 * kp / (2 * math.pi * J), 0.03 * fc), 0.5 * fc))
-    return 0.1 * fc
+        return split_frequency(kp, J, fc)
+    return SPLIT_DEFAULT * fc
 
 
 def make_context(log: AxisLog, base: InverseFit, dt_log: float) -> Context:

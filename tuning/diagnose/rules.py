@@ -1,8 +1,14 @@
-"""When an added effect counts: the significance rule and the nested F-test (step 4 of
-``tuning.diagnose``)."""
+"""When an added effect counts, and every threshold the diagnosis judges by.
+
+The significance rule (:class:`SignificanceRule`, step 4 of ``tuning.diagnose``) and the
+nested F-test; then each threshold as a named constant with what it is [unit] and the
+measurement behind it. Where the code's history gives no measurement, the comment says
+"set at development, see docs/diagnosis.md" (the benchmark figures there were measured with
+these values)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from scipy import stats
@@ -62,3 +68,127 @@ def f_test(rss0: float, rss1: float, k: int, n_eff: float, p1: int) -> float:
         return 1.0 if rss1 >= rss0 else 0.0
     F = max(rss0 - rss1, 0.0) / k / (rss1 / dof)
     return float(stats.f.sf(F, k, dof))
+
+
+# --------------------------------------------------------------------------- forward selection
+# not retried on top of a selected effect: an effect that neither fitted the training data
+# (F-test p at least this) nor reduced the held-out gap [-]; set at development, see
+# docs/diagnosis.md (it only saves fits: such an effect never became significant later)
+HOPELESS_P = 0.5
+# the asymmetric Coulomb form replaces the symmetric one only when it beats it by the F-test
+# at this level on training [-] (the rule's default alpha) ...
+ASYMMETRY_ALPHA = 1e-3
+# ... AND leaves at most this share of the symmetric form's held-out gap (>= 2 % less) [-]:
+# tau_pos / tau_neg are told apart from the offset only by standstill samples, so the
+# asymmetry must generalize; set at development, see docs/diagnosis.md (step 5)
+ASYMMETRY_HELD_RATIO = 0.98
+
+# --------------------------------------------------------------------------- parts and band
+DEFAULT_HOLDOUT = 0.3  # held-out share of a time split [-] (docs/diagnosis.md step 1)
+HOLDOUT_RANGE = (0.1, 0.6)  # accepted holdout [-]: both parts must keep enough samples to fit and judge
+MIN_SAMPLES = 400  # a log shorter than this is refused [samples]: both parts must survive the filter transients
+MIN_DURATION_PERIODS = 20  # training part must span >= 20 filter cut-off periods [-]
+CONSTANT_SPEED_DEVIATION = 0.1  # a sample "varies" when its speed is this far from the median [fraction of v_99]
+CONSTANT_SPEED_SHARE = 0.02  # ... and fewer varying samples than this share is constant speed (refused) [-]
+REVERSAL_SPEED = 0.05  # a speed reversal counts between excursions beyond this [fraction of v_99]
+# the first part is held out only if it moves (beyond REVERSAL_SPEED) on at least this share
+# of its samples: a standstill validates nothing [-]
+HELD_FIRST_MOVING = 0.5
+DEFAULT_BAND = 1 / 20  # upper edge of the gap's band [fraction of the sample rate]: the inverse model's
+# accepted band [fraction of the sample rate]; a wider band shows more of cogging and flexibility
+# but also the current loop's own dynamics (false alarms measured at fs / 8 on the benchmark's
+# effect-free logs)
+BAND_RANGE = (0.02, 0.2)
+MIN_BAND = 1 / 80  # narrowest band the gap is measured in [fraction of the sample rate]
+# the band is kept below this fraction of the current loop's bandwidth kp / (2 pi L): above it
+# the replayed current loop, not the mechanics, dominates the gap (false alarms otherwise) [-]
+CURRENT_LOOP_BAND = 0.5
+# a band too narrow for the shorter part is raised in steps of this factor [-], at most this
+# many (a 4 s log at 1 kHz: its 1.2 s held-out part fell 10 % short of the fs / 80 band)
+BAND_RAISE_STEP = 1.05
+BAND_RAISE_STEPS = 60
+# a current-loop replay is unstable when its current exceeds this multiple of the largest
+# |i_q_ref| (or is not finite): the channel then falls back (re-matched -> nominal -> i_q) [-];
+# set at development, see docs/diagnosis.md
+UNSTABLE_REPLAY = 10
+
+# --------------------------------------------------------------------------- delay
+VOLTAGE_BAND = 1 / 40  # band of the voltage equation for the delay [fraction of the sample rate]:
+# a delay shifts the phase at every frequency, while resonances, gear impacts and the hold /
+# spline approximation of di/dt near fs / 20 mimic a shift there (benchmark: up to 31 %
+# "delay" on a flexibility log at fs / 20, <= 3 % at fs / 40, real delays 50-95 % at both)
+MIN_DELAY_SAMPLES = 0.1  # shorter shifts lie within the hold / spline approximation of di/dt [samples]
+# longest drive delay searched: this many samples or DRIVE_DELAY_MAX [s], the larger; drive
+# delays run from a fraction of a sample up to a few ms (computation, PWM, fieldbus)
+DRIVE_DELAY_SAMPLES = 12
+DRIVE_DELAY_MAX = 3e-3
+# on the measured channel: this many samples or half a period of the band's edge, the larger;
+# set at development, see docs/diagnosis.md
+CHANNEL_DELAY_SAMPLES = 20
+
+
+def drive_delay_max(dt_log: float) -> float:
+    """Longest drive delay searched [s] for a log sampled at ``dt_log`` [s]."""
+    return max(DRIVE_DELAY_SAMPLES * dt_log, DRIVE_DELAY_MAX)
+
+
+# --------------------------------------------------------------------------- two-mass split
+# frequency between a load floating in a play and a gear compliance: this many speed-loop
+# bandwidths (a commissioned drive keeps its gear resonance well above it; benchmark backlash
+# logs fit a two-mass spring at 15-27 Hz, real compliances at 57-100 Hz) ...
+SPLIT_BANDWIDTHS = 3.0
+SPLIT_RANGE = (0.03, 0.5)  # ... clamped to this range [fractions of the band's edge f_c]
+SPLIT_DEFAULT = 0.1  # without a speed-loop gain in the log [fraction of f_c]
+
+
+def split_frequency(kp: float, J: float, fc: float) -> float:
+    """``SPLIT_BANDWIDTHS`` x the speed loop's bandwidth kp / (2 pi J) [Hz], clamped to
+    ``SPLIT_RANGE`` x ``fc`` [Hz]; ``kp`` [N m s/rad], ``J`` [kg m^2]."""
+    return float(min(max(SPLIT_BANDWIDTHS * kp / (2 * math.pi * J), SPLIT_RANGE[0] * fc), SPLIT_RANGE[1] * fc))
+
+
+# --------------------------------------------------------------------------- scans
+WIDE_BANDS = (1 / 20, 1 / 10, 1 / 5)  # evidence bands of position-periodic ripple [fraction of the sample rate]
+COGGING_MAX_ORDER = 256  # cogging / ripple orders of servo motors stay below ~200 per revolution
+COGGING_MIN_ORDER = 3  # orders 1-2 (eccentricity and unbalance, gravity-like) are not cogging
+COGGING_MIN_PERIODS = 2  # and the travel must hold >= 2 ripple periods [-]
+PLAY_WIDTHS = 16  # play widths scanned (geometric, 1-100 % of the bound): the fit is sharp in the width
+PLAY_BAND = 2.0  # motion band of the play model [multiples of f_c]: impact times resolved better than at f_c
+PLAY_MAX_TRAVEL = 0.05  # largest play scanned: this share of the travel ... [-]
+PLAY_MAX_REVOLUTE = 0.5  # ... but at most this on a revolute joint [rad] ...
+PLAY_MAX_PRISMATIC = 0.01  # ... or this share of the travel on a prismatic one [-]
+PLAY_RANGE = 100  # smallest play scanned: the largest / this [-]; set at development, see docs/diagnosis.md
+# load frequencies of the resonance form without u_q: from the two-mass split (at least this
+# x f_c) to this x f_c, geometric, this many; damping ratios (gear compliances: lightly
+# damped); set at development, see docs/diagnosis.md
+RESONANCE_F_RANGE = (0.02, 1.5)
+RESONANCE_FREQS = 24
+RESONANCE_ZETAS = (0.01, 0.02, 0.04, 0.08, 0.15)
+# limits of the channel's saturation scanned: these quantiles of the training |effort| [-];
+# set at development, see docs/diagnosis.md
+SATURATION_QUANTILES = (0.90, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995)
+# voltage limits scanned on the command channel: these fractions of the unclipped replay's peak
+# voltage, plus the largest logged |u_q| when it lies above VOLTAGE_LIMIT_LOGGED of that peak (a
+# clamped command plateaus there) [-]; docs/diagnosis.md step 5
+VOLTAGE_LIMIT_FRACTIONS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95)
+VOLTAGE_LIMIT_LOGGED = 0.3
+
+# --------------------------------------------------------------------------- stationarity
+# A plant change (a payload picked, a gear exchanged) is no unmodelled effect. Its trace: the
+# residual of the model fitted on training rises at some instant INSIDE the training part, in
+# the operating states (speed, acceleration, position) the earlier training visited, and stays
+# up through the held-out part. An effect is excited by states, so it raises the residual in
+# the same states before and after any instant alike; an effect that only the held-out part
+# excites (an extrapolation) lies in new states, which are not compared. Thresholds:
+# docs/diagnosis.md (measured on benchmark logs, the demo, closed-form J steps).
+STATIONARITY_WINDOWS = 40  # change times tried: a grid of 1/40 of the log [-]
+STATIONARITY_MIN_AFTER = 3  # grid steps of training on each side of a change time, at least [-]
+STATIONARITY_RATIO = 2.0  # state-matched residual level after / before the change [-]
+STATIONARITY_EXCESS = 0.1  # and the excess over the old level, relative to the effort's rms [-]
+STATIONARITY_COVERAGE = 0.5  # judged where this share of the later samples lies in states training visited [-]
+POS_BINS = 3  # position bins of the state cells
+N_CELLS = 14 * POS_BINS  # state cells: 7 speed classes x 2 acceleration classes x POS_BINS
+STATE_SPEEDS = (0.05, 0.3, 0.6)  # speed bin edges of the state cells: standstill below the first [fraction of v_99]
+STATE_ACCELERATION = 0.3  # acceleration class edge of the state cells [fraction of a_99]
+STATE_MIN_SAMPLES = 10  # a state cell is compared when both stretches have this many samples in it
+

@@ -10,6 +10,7 @@ import numpy as np
 from scipy import signal
 
 from twin.axislog import AxisLog
+from tuning.diagnose.rules import BAND_RAISE_STEP, BAND_RAISE_STEPS
 from twin.errors import DataError
 
 POSE_COLUMNS = ("q2", "q3")  # joint angles [rad] of the arm's pose the gravity of axes 2-3 depends on
@@ -88,8 +89,8 @@ def band_for_parts(fc: float, fc_max: float, n: int, dt: float, notes: list) -> 
     seconds per part (a 4 s log at 1 kHz: its 1.2 s held-out part fell 10 % short)."""
     if decimation_fits(n, dt, fc):
         return fc
-    for k in range(1, 60):
-        f = fc * 1.05 ** k
+    for k in range(1, BAND_RAISE_STEPS):
+        f = fc * BAND_RAISE_STEP ** k
         if f > fc_max:
             break
         if decimation_fits(n, dt, f):

@@ -7,13 +7,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from tuning.diagnose.rules import (CONSTANT_SPEED_DEVIATION, CONSTANT_SPEED_SHARE, DEFAULT_HOLDOUT, HELD_FIRST_MOVING,
+                                   MIN_DURATION_PERIODS, MIN_SAMPLES, REVERSAL_SPEED)
 from tuning.inverse_model import filtered_motion
 from twin.axislog import AxisLog
 from twin.errors import DataError, LogFormatError, ParameterError
-
-DEFAULT_HOLDOUT = 0.3
-MIN_SAMPLES = 400
-MIN_DURATION_PERIODS = 20  # training part must span >= 20 filter cut-off periods
 
 
 def motion_view(log: AxisLog) -> AxisLog:
@@ -51,7 +49,7 @@ def check_suitable(log: AxisLog, what: str = "log") -> None:
         raise DataError(f"{where}: {dur:.3g} s of usable samples; a diagnosis needs at least "
                         f"{MIN_DURATION_PERIODS / (1 - DEFAULT_HOLDOUT) / s.cutoff_hz:.3g} s at this sample rate")
     dev = np.abs(v - np.median(v))
-    if np.mean(dev > 0.1 * v_s) < 0.02:
+    if np.mean(dev > CONSTANT_SPEED_DEVIATION * v_s) < CONSTANT_SPEED_SHARE:
         raise DataError(f"{where}: constant speed only (speed varies by < 10 % on 98 % of the samples); inertia, "
                         "friction and offset cannot be separated; record accelerations and reversals")
 
@@ -60,7 +58,7 @@ def _reversals(log: AxisLog, v_scale: float) -> tuple[int, float]:
     """Speed reversals of a log (sign changes between excursions beyond 5 % of v_scale) and
     the share of its samples beyond that speed."""
     v = filtered_motion(motion_view(log)).vel
-    moving = np.abs(v) > 0.05 * v_scale
+    moving = np.abs(v) > REVERSAL_SPEED * v_scale
     sg = np.sign(v[moving])
     return int(np.sum(sg[1:] != sg[:-1])), float(np.mean(moving))
 
@@ -83,7 +81,7 @@ def time_split(log: AxisLog, holdout: float) -> tuple[AxisLog, AxisLog, str, boo
         if _reversals(train, v_scale)[0] > 0 or _reversals(held, v_scale)[0] == 0:
             return last
         held2, train2 = log.split(holdout)
-        if _reversals(train2, v_scale)[0] == 0 or _reversals(held2, v_scale)[1] < 0.5:
+        if _reversals(train2, v_scale)[0] == 0 or _reversals(held2, v_scale)[1] < HELD_FIRST_MOVING:
             return last
     except (DataError, ParameterError):  # a part too short for the filter: keep the default
         return last

@@ -7,25 +7,14 @@ import math
 
 import numpy as np
 
-from tuning.diagnose.signals import decimate_log, rms
 from tuning.diagnose.evaluator import Evaluator, Scored
+from tuning.diagnose.rules import (N_CELLS, POS_BINS, STATE_ACCELERATION, STATE_MIN_SAMPLES, STATE_SPEEDS,
+                                   STATIONARITY_COVERAGE, STATIONARITY_EXCESS, STATIONARITY_MIN_AFTER,
+                                   STATIONARITY_RATIO, STATIONARITY_WINDOWS)
+from tuning.diagnose.signals import decimate_log, rms
 from tuning.inverse_model import fit_inverse
 from twin.axislog import AxisLog
 from twin.errors import DataError, ParameterError
-
-# A plant change (a payload picked, a gear exchanged) is no unmodelled effect. Its trace: the
-# residual of the model fitted on training rises at some instant INSIDE the training part, in
-# the operating states (speed, acceleration, position) the earlier training visited, and stays
-# up through the held-out part. An effect is excited by states, so it raises the residual in
-# the same states before and after any instant alike; an effect that only the held-out part
-# excites (an extrapolation) lies in new states, which are not compared. Thresholds:
-# docs/diagnosis.md (measured on benchmark logs, the demo, closed-form J steps).
-STATIONARITY_WINDOWS = 40  # change times tried: a grid of 1/40 of the log [-]
-STATIONARITY_MIN_AFTER = 3  # grid steps of training on each side of a change time, at least [-]
-STATIONARITY_RATIO = 2.0  # state-matched residual level after / before the change [-]
-STATIONARITY_EXCESS = 0.1  # and the excess over the old level, relative to the effort's rms [-]
-POS_BINS = 3  # position bins of the state cells
-N_CELLS = 14 * POS_BINS
 
 
 def _state_cells(pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, pos_range: tuple, v_scale: float,
@@ -35,14 +24,14 @@ def _state_cells(pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, pos_range: t
     a_scale, times ``POS_BINS`` equal bins of ``pos_range`` (gravity and other pose-dependent
     loads change with the position: a stretch at new positions is not "the same state")."""
     av = np.abs(vel) / max(v_scale, 1e-300)
-    mag = np.digitize(av, [0.05, 0.3, 0.6])  # 0 standstill, 1..3
+    mag = np.digitize(av, STATE_SPEEDS)  # 0 standstill, 1..3
     sv = np.where(mag == 0, 0, np.where(vel > 0, mag, mag + 3))  # 0..6
     lo, hi = pos_range
     pb = np.clip(((pos - lo) / max(hi - lo, 1e-300) * POS_BINS).astype(int), 0, POS_BINS - 1)
-    return (sv * 2 + (np.abs(acc) > 0.3 * a_scale)) * POS_BINS + pb
+    return (sv * 2 + (np.abs(acc) > STATE_ACCELERATION * a_scale)) * POS_BINS + pb
 
 
-def _state_matched_rise(cells_a, r_a, cells_x, r_x, min_n: int = 10) -> tuple[float, float, float]:
+def _state_matched_rise(cells_a, r_a, cells_x, r_x, min_n: int = STATE_MIN_SAMPLES) -> tuple[float, float, float]:
     """rms of stretch X relative to what stretch A's residual level per state cell predicts for
     X's mix of states; the share of X's samples in cells both stretches visit; the rms excess
     sqrt(mean(r_x^2) - predicted) over those samples [channel unit]."""
@@ -88,7 +77,7 @@ def _level_change(s_tr, r_tr: np.ndarray, s_he, r_he: np.ndarray, scale: float) 
         a, b = t < tc, t >= tc
         rb, cov_b, eb = _state_matched_rise(c_tr[a], r_tr[a], c_tr[b], r_tr[b])
         rc, cov_c, ec = _state_matched_rise(c_tr[a], r_tr[a], c_he, r_he)
-        if min(cov_b, cov_c) < 0.5:
+        if min(cov_b, cov_c) < STATIONARITY_COVERAGE:
             continue
         best["judged"] = True
         rise = min(rb, rc)

@@ -17,14 +17,12 @@ from tuning.diagnose.evidence.flexibility import J_RATIO
 from tuning.diagnose.evidence.play import play_basis, play_evidence
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
-from tuning.diagnose.rules import SignificanceRule, f_test
+from tuning.diagnose.rules import (PLAY_BAND, PLAY_MAX_PRISMATIC, PLAY_MAX_REVOLUTE, PLAY_MAX_TRAVEL, PLAY_RANGE,
+                                   PLAY_WIDTHS, SignificanceRule, f_test)
 from tuning.diagnose.signals import decimate_log, filled, zero_phase_rows
 from tuning.inverse_model import TorqueTerm, filtered_motion
 from twin.axislog import AxisLog
 from twin.errors import DataError, ParameterError
-
-PLAY_WIDTHS = 16  # play widths scanned (geometric, 1-100 % of the bound): the fit is sharp in the width
-PLAY_BAND = 2.0  # motion band of the play model [multiples of f_c]: impact times resolved better than at f_c
 
 
 def parts_joined(ev: Evaluator, dt: float) -> bool:
@@ -145,8 +143,8 @@ def play_widths(ctx: Context) -> np.ndarray:
     """Plays scanned [rad or m]: ``PLAY_WIDTHS`` geometric, 1-100 % of min(5 % of the travel,
     0.5 rad) (1 % of the travel on a prismatic joint)."""
     span = max(ctx.pos_hi - ctx.pos_lo, 1e-12)
-    w_hi = min(0.05 * span, 0.5 if ctx.joint_type == "revolute" else 0.01 * span)
-    return np.geomspace(w_hi / 100, w_hi, PLAY_WIDTHS)
+    w_hi = min(PLAY_MAX_TRAVEL * span, PLAY_MAX_REVOLUTE if ctx.joint_type == "revolute" else PLAY_MAX_PRISMATIC * span)
+    return np.geomspace(w_hi / PLAY_RANGE, w_hi, PLAY_WIDTHS)
 
 
 def try_play_evidence(ctx, ev, selected, current: Scored, rule: SignificanceRule, res: CandidateResult):

@@ -12,7 +12,8 @@ from tuning.diagnose.candidates.base import NOT_FITTED, ChannelCandidate, not_fi
 from tuning.diagnose.evaluator import Evaluator, Scored, amplitude_check
 from tuning.diagnose.forms import Context, Form, filtered_term, make_context
 from tuning.diagnose.result import CandidateResult
-from tuning.diagnose.rules import SignificanceRule, f_test
+from tuning.diagnose.rules import (COGGING_MAX_ORDER, COGGING_MIN_ORDER, COGGING_MIN_PERIODS, WIDE_BANDS,
+                                   SignificanceRule, f_test)
 from tuning.diagnose.signals import decimate_log, filled, with_channel, zero_phase_rows
 from tuning.inverse_model import InverseFit
 from twin.axislog import AxisLog
@@ -50,8 +51,8 @@ def cogging_periods(ctx: Context, base_fit: InverseFit, train: AxisLog) -> tuple
     r = base_fit.residual
     pos = s.pos
     span = ctx.pos_hi - ctx.pos_lo
-    n_max = 256  # cogging / ripple orders of servo motors stay below ~200 per revolution
-    n_min = max(3, int(math.ceil(2 * math.pi * 2 / max(span, 1e-12))))  # >= 2 ripple periods over the travel
+    n_max = COGGING_MAX_ORDER
+    n_min = max(COGGING_MIN_ORDER, int(math.ceil(2 * math.pi * COGGING_MIN_PERIODS / max(span, 1e-12))))
     if ctx.joint_type != "revolute" or n_min > n_max:
         return 0, 0, 0.0
     orders = np.arange(max(1, n_min - 2), n_max + 3)
@@ -70,9 +71,6 @@ def cogging_periods(ctx: Context, base_fit: InverseFit, train: AxisLog) -> tuple
             best, best_excess = int(n), excess
     floor = float(np.median(gain))  # what a typical order picks up: the residual's floor per order
     return best, n_max - n_min + 1, best_excess / floor if floor > 0 else 0.0
-
-
-WIDE_BANDS = (1 / 20, 1 / 10, 1 / 5)  # evidence bands of position-periodic ripple [fraction of the sample rate]
 
 
 @dataclass(frozen=True)

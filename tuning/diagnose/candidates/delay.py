@@ -14,7 +14,8 @@ from tuning.diagnose.command import CommandLoop
 from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
-from tuning.diagnose.rules import SignificanceRule, f_test
+from tuning.diagnose.rules import (CHANNEL_DELAY_SAMPLES, MIN_DELAY_SAMPLES, UNSTABLE_REPLAY, VOLTAGE_BAND,
+                                   SignificanceRule, drive_delay_max, f_test)
 from tuning.diagnose.signals import decimate_log, filled, rms, with_channel
 from tuning.inverse_model import _intervals, filtered_motion
 from twin.axislog import AxisLog
@@ -42,7 +43,7 @@ def command_delay_form(ev: Evaluator, d: float, scanned: int, loop: CommandLoop 
     for which, raw in (("train", ev.raw_train), ("held", ev.raw_held)):
         i = loop.replay(raw, None, d, ev.warmups.get(which))[0]
         scale = float(np.nanmax(np.abs(raw.columns["i_q_ref"]))) + 1e-9
-        if not (np.all(np.isfinite(i)) and np.max(np.abs(i)) < 10 * scale):
+        if not (np.all(np.isfinite(i)) and np.max(np.abs(i)) < UNSTABLE_REPLAY * scale):
             return None  # this delay makes the logged (stable) current loop unstable: not a candidate
         cols = {c: raw.columns[c] for c in ("pos", "vel") if raw.has(c)}
         cols["i_q"] = i
@@ -54,14 +55,6 @@ def command_delay_form(ev: Evaluator, d: float, scanned: int, loop: CommandLoop 
     return Form("delay", (), transform, k=1, scanned=scanned,
                  physical=lambda P: {"delay": d, "R": loop.R, "L": loop.L}, scan_value={"delay": d},
                  replaces_channel=True)
-
-
-# band of the voltage equation for the delay [fraction of the sample rate]: a delay shifts the
-# phase at every frequency, while resonances, gear impacts and the hold/spline approximation
-# of di/dt near fs / 20 mimic a shift there (benchmark: up to 31 % "delay" on a flexibility
-# log at fs / 20, <= 3 % at fs / 40, real delays 50-95 % at both)
-VOLTAGE_BAND = 1 / 40
-MIN_DELAY_SAMPLES = 0.1  # shorter shifts lie within the hold / spline approximation of di/dt [samples]
 
 
 @dataclass(frozen=True)
@@ -156,7 +149,7 @@ def try_voltage_delay(ctx, ev, selected, current: Scored, rule: SignificanceRule
     """The delay candidate of the command channel: chosen and judged on the voltage equation
     (``VoltageDelay``), then added to the effort model as the loop's voltage applied late."""
     if ev.cache.voltage_delay is None:
-        ev.cache.voltage_delay = fit_voltage_delay(ev.raw_train, ev.raw_held, max(12 * ctx.dt_log, 3e-3)) or False
+        ev.cache.voltage_delay = fit_voltage_delay(ev.raw_train, ev.raw_held, drive_delay_max(ctx.dt_log)) or False
     vd = ev.cache.voltage_delay
     if vd is False:
         return CandidateResult("delay", {}, None, None, False, reason="no voltage equation (u_q) to fit"), None, None
@@ -207,7 +200,7 @@ class DelayCandidate(ChannelCandidate):
         if ev.loop is not None and ev.raw_train.has("u_q"):
             # drive delays: a fraction of a sample up to a few ms (computation, PWM, fieldbus)
             grid = np.unique(np.concatenate([np.array([0.5, 1.0, 1.5]) * ctx.dt_log,
-                                             np.geomspace(2 * ctx.dt_log, max(12 * ctx.dt_log, 3e-3), 10)]))
+                                             np.geomspace(2 * ctx.dt_log, drive_delay_max(ctx.dt_log), 10)]))
             forms = [f for f in (command_delay_form(ev, float(d), grid.size) for d in grid) if f is not None]
             if not forms:
                 return None, None
@@ -219,7 +212,7 @@ class DelayCandidate(ChannelCandidate):
             raise DataError("without u_q a delay of the replayed current loop cannot be told from the error of its "
                             "datasheet R, L; log u_q (or pass a log without i_q_ref: the measured current is then "
                             "the channel)")
-        d_max = max(20 * ctx.dt_log, 0.5 / ctx.fc)
+        d_max = max(CHANNEL_DELAY_SAMPLES * ctx.dt_log, 0.5 / ctx.fc)
         grid = np.unique(np.concatenate([np.arange(1, 9) * 0.25 * ctx.dt_log,
                                          np.geomspace(2.5 * ctx.dt_log, d_max, 12)]))
         f, sc = scan_forms(ev, selected, [delay_form(ctx, float(d), grid.size) for d in grid])

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import math
 
-from tuning.diagnose.candidates.delay import MIN_DELAY_SAMPLES, fit_voltage_delay, has_voltage_equation
+from tuning.diagnose.candidates.delay import fit_voltage_delay, has_voltage_equation
 from tuning.diagnose.evaluator import Evaluator, Scored
 from tuning.diagnose.forms import Context
-from tuning.diagnose.rules import SignificanceRule
+from tuning.diagnose.rules import MIN_DELAY_SAMPLES, SignificanceRule, drive_delay_max, split_frequency
 from tuning.diagnose.signals import filled
 from tuning.inverse_model import fit_inverse
 from twin.effects import delay_signal
@@ -27,7 +27,7 @@ def flex_split(ev: Evaluator, ctx: Context) -> float:
         return ctx.f_split
     if not (math.isfinite(kp) and kp > 0 and ctx.J > 0):
         return ctx.f_split
-    return float(min(max(3.0 * kp / (2 * math.pi * ctx.J), 0.03 * ctx.fc), 0.5 * ctx.fc))
+    return split_frequency(kp, ctx.J, ctx.fc)
 
 
 def flex_inputs(ev: Evaluator) -> dict | None:
@@ -62,7 +62,7 @@ def evidence_inputs(ctx, ev, current: Scored, rule: SignificanceRule) -> dict:
         inp = flex_inputs(ev)
         R, L, d = inp["R"], inp["L"], 0.0
         if ev.cache.voltage_delay is None and has_voltage_equation(ev.raw_train):
-            ev.cache.voltage_delay = fit_voltage_delay(ev.raw_train, ev.raw_held, max(12 * ctx.dt_log, 3e-3)) or False
+            ev.cache.voltage_delay = fit_voltage_delay(ev.raw_train, ev.raw_held, drive_delay_max(ctx.dt_log)) or False
         vd = ev.cache.voltage_delay
         if vd and vd.reduction >= rule.min_reduction and vd.delay >= MIN_DELAY_SAMPLES * ctx.dt_log \
                 and vd.R > 0 and vd.L > 0:

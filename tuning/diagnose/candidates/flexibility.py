@@ -16,7 +16,7 @@ from tuning.diagnose.evidence.flexibility import J_RATIO, RHO_BOUNDS, ZETA_BOUND
     resonance_highpass
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
-from tuning.diagnose.rules import SignificanceRule, f_test
+from tuning.diagnose.rules import RESONANCE_F_RANGE, RESONANCE_FREQS, RESONANCE_ZETAS, SignificanceRule, f_test
 from tuning.inverse_model import TorqueTerm
 from twin.errors import DataError
 
@@ -53,8 +53,8 @@ def resonance_scan(ctx: Context, ev: Evaluator, selected: list[Form], current: S
     r = current.fit.residual / s.channel_scale
     q, _ = np.linalg.qr(np.column_stack([s.acc, s.vel, np.ones_like(s.vel)]))
     r = r - q @ (q.T @ r)
-    grid = np.geomspace(max(0.02 * ctx.fc, ctx.f_split), 1.5 * ctx.fc, 24)
-    zetas = (0.01, 0.02, 0.04, 0.08, 0.15)
+    grid = np.geomspace(max(RESONANCE_F_RANGE[0] * ctx.fc, ctx.f_split), RESONANCE_F_RANGE[1] * ctx.fc, RESONANCE_FREQS)
+    zetas = RESONANCE_ZETAS
     best = None
     for f0 in grid:
         for z in zetas:

@@ -7,7 +7,7 @@ import numpy as np
 
 from tuning.diagnose.candidates.base import ChannelCandidate
 from tuning.diagnose.forms import Context, Form, filtered_term
-from tuning.diagnose.rules import f_test
+from tuning.diagnose.rules import ASYMMETRY_ALPHA, ASYMMETRY_HELD_RATIO, f_test
 from twin.effects import effect_torque
 from twin.errors import DataError
 
@@ -17,7 +17,7 @@ def coulomb_form(ctx: Context, asymmetric: bool = False) -> Form:
     tau_pos = tau_c + offset, tau_neg = tau_c - offset away from standstill). Asymmetric:
     tau_pos and tau_neg separately (told apart from an offset only by standstill samples;
     kept only when it beats the symmetric form by the F-test on training AND by >= 2 % on
-    held-out data, see ``_forms_for``)."""
+    held-out data, see ``CoulombCandidate.forms``)."""
     v_eps = max(1e-3 * ctx.v_scale, 1e-12)
     n = "coulomb_friction."
     big = 10 * ctx.effort_scale + 1.0
@@ -96,8 +96,8 @@ class CoulombCandidate(ChannelCandidate):
             return sym, sc_s
         p = f_test(sc_s.rss_train, sc_a.rss_train, 1, min(sc_s.n_eff, sc_a.n_eff), sc_a.p)
         ok = all(sc_a.fit.params[q] >= 0 for q in asym.nonneg)
-        better = sc_a.rms_held < 0.98 * sc_s.rms_held  # and it must generalize (>= 2 % less held-out gap)
-        return (asym, sc_a) if (p < 1e-3 and ok and better) else (sym, sc_s)
+        better = sc_a.rms_held < ASYMMETRY_HELD_RATIO * sc_s.rms_held  # and it must generalize
+        return (asym, sc_a) if (p < ASYMMETRY_ALPHA and ok and better) else (sym, sc_s)
 
 
 class StribeckCandidate(ChannelCandidate):

@@ -12,6 +12,7 @@ from tuning.diagnose.candidates.base import ChannelCandidate
 from tuning.diagnose.command import command_view
 from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
 from tuning.diagnose.forms import Context, Form
+from tuning.diagnose.rules import SATURATION_QUANTILES, VOLTAGE_LIMIT_FRACTIONS, VOLTAGE_LIMIT_LOGGED
 from tuning.diagnose.signals import decimate_log, with_channel
 from twin.axislog import AxisLog
 from twin.effects import saturate_signal
@@ -57,10 +58,10 @@ def voltage_saturation_scan(ev: Evaluator, selected: list[Form]) -> tuple[Form, 
     held-out -115 %, a seed-83 benchmark log). Bonferroni factor: the grid's size.
     """
     u_peak = float(np.max(np.abs(ev.loop.replay(ev.raw_train, warmup=ev.warmups.get("train"))[1])))
-    grid = u_peak * np.array([0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95])
+    grid = u_peak * np.array(VOLTAGE_LIMIT_FRACTIONS)
     if ev.raw_train.has("u_q"):
         u_log = float(np.nanmax(np.abs(ev.raw_train.columns["u_q"])))
-        if 0.3 * u_peak < u_log < u_peak:
+        if VOLTAGE_LIMIT_LOGGED * u_peak < u_log < u_peak:
             grid = np.append(grid, u_log)
     grid = np.unique(grid)
     n = grid.size
@@ -105,7 +106,7 @@ class SaturationCandidate(ChannelCandidate):
             return voltage_saturation_scan(ev, selected)
         raw = np.abs(np.asarray(ev.train.columns[ctx.channel], dtype=float))
         raw = raw[np.isfinite(raw)]
-        qs = np.quantile(raw, [0.90, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995])
+        qs = np.quantile(raw, SATURATION_QUANTILES)
         grid = np.unique(qs[qs > 0])
         if grid.size == 0:
             return None, None
