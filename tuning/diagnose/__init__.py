@@ -26,8 +26,8 @@ Pipeline (``diagnose``):
    - ``gravity``: ``Gravity`` on the link angle (``pos / gear_ratio`` for motor-side
      motion), m g r and phase linear (as cosine and sine coefficients); with ``q2``,
      ``q3`` logged on axis 2 or 3: cos / sin of q2 and q2 + q3 (``pose_gravity_form``);
-   - ``flexibility``: with ``u_q`` logged, judged on its own band (``tuning.diagnose.evidence.flexibility``,
-     H18): the two-mass plant predicting the band-passed motor position from the current
+   - ``flexibility``: with ``u_q`` logged, judged on its own band
+     (``tuning.diagnose.evidence.flexibility``): the two-mass plant predicting the band-passed motor position from the current
      rebuilt from u_q (output error), then added to the effort model as the exact
      resonance term -J_load s^2 / (s^2 + 2 zeta w0 s + w0^2) acc (``resonance_form``);
      without u_q that term scanned in the gap's band, load frequency above 3x the speed

@@ -107,6 +107,11 @@ CURRENT_LOOP_BAND = 0.5
 # many (a 4 s log at 1 kHz: its 1.2 s held-out part fell 10 % short of the fs / 80 band)
 BAND_RAISE_STEP = 1.05
 BAND_RAISE_STEPS = 60
+# the fitted band is decimated to this many samples per period of its edge f_c (twice its
+# Nyquist rate: nothing of the band is lost, 5x less work at the default fs / 20) [-] ...
+DECIMATED_RATE = 4.0
+FILTER_TRANSIENT = 2.0  # ... after dropping the filter's transient at both ends [periods of f_c] ...
+MIN_DECIMATED = 50  # ... and a part must keep more than this many decimated samples
 # a current-loop replay is unstable when its current exceeds this multiple of the largest
 # |i_q_ref| (or is not finite): the channel then falls back (re-matched -> nominal -> i_q) [-];
 # set at development, see docs/diagnosis.md
@@ -172,6 +177,12 @@ SATURATION_QUANTILES = (0.90, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995)
 # clamped command plateaus there) [-]; docs/diagnosis.md step 5
 VOLTAGE_LIMIT_FRACTIONS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95)
 VOLTAGE_LIMIT_LOGGED = 0.3
+
+# a fitted damping ratio or load share counts as "at its bound" within 1 % of it [-]: a
+# damping at the top is a broad trend, at the bottom a line, a load share at the top leaves no
+# motor to resonate against (evidence.flexibility's ZETA_BOUNDS, RHO_BOUNDS)
+AT_UPPER_BOUND = 0.99
+AT_LOWER_BOUND = 1.01
 
 # --------------------------------------------------------------------------- stationarity
 # A plant change (a payload picked, a gear exchanged) is no unmodelled effect. Its trace: the

@@ -10,7 +10,7 @@ import numpy as np
 from scipy import signal
 
 from twin.axislog import AxisLog
-from tuning.diagnose.rules import BAND_RAISE_STEP, BAND_RAISE_STEPS
+from tuning.diagnose.rules import BAND_RAISE_STEP, BAND_RAISE_STEPS, DECIMATED_RATE, FILTER_TRANSIENT, MIN_DECIMATED
 from twin.errors import DataError
 
 POSE_COLUMNS = ("q2", "q3")  # joint angles [rad] of the arm's pose the gravity of axes 2-3 depends on
@@ -59,7 +59,7 @@ def decimate_log(log: AxisLog, cutoff_hz: float) -> tuple[AxisLog, int]:
         (decimated log, m); m = 1 returns the log unchanged.
     """
     dt = float(np.median(np.diff(log.t)))
-    m = int(math.floor(1.0 / (4.0 * cutoff_hz * dt) + 1e-3))  # tolerate sample-time jitter
+    m = int(math.floor(1.0 / (DECIMATED_RATE * cutoff_hz * dt) + 1e-3))  # tolerate sample-time jitter
     if m <= 1:
         return log, 1
     keep = [c for c in ("pos", "vel", "i_q", "effort") + POSE_COLUMNS if log.has(c)]
@@ -67,10 +67,10 @@ def decimate_log(log: AxisLog, cutoff_hz: float) -> tuple[AxisLog, int]:
         keep = [c for c in keep if c != "vel"]
     if "i_q" in keep:
         keep = [c for c in keep if c != "effort"]
-    edge = int(math.ceil(2.0 / (cutoff_hz * dt)))  # this filter's transient, dropped at both ends
-    if log.t.size <= 2 * edge + 50 * m:
+    edge = int(math.ceil(FILTER_TRANSIENT / (cutoff_hz * dt)))  # this filter's transient, dropped at both ends
+    if log.t.size <= 2 * edge + MIN_DECIMATED * m:
         raise DataError(f"{log.path or 'axis log'}: {log.t.size} samples are too few for the {cutoff_hz:.4g} Hz band "
-                        f"(needs > {2 * edge + 50 * m})")
+                        f"(needs > {2 * edge + MIN_DECIMATED * m})")
     sl = slice(edge, log.t.size - edge, m)
     cols = {c: zero_phase_rows(filled(log.columns[c]), dt, cutoff_hz)[sl] for c in keep}
     return AxisLog.from_arrays(log.t[sl], cols, log.meta, path=log.path), m
@@ -78,8 +78,8 @@ def decimate_log(log: AxisLog, cutoff_hz: float) -> tuple[AxisLog, int]:
 
 def decimation_fits(n: int, dt: float, cutoff_hz: float) -> bool:
     """``decimate_log`` accepts a part of n samples at this band (its transients and 50 samples)."""
-    m = int(math.floor(1.0 / (4.0 * cutoff_hz * dt) + 1e-3))
-    return m <= 1 or n > 2 * int(math.ceil(2.0 / (cutoff_hz * dt))) + 50 * m
+    m = int(math.floor(1.0 / (DECIMATED_RATE * cutoff_hz * dt) + 1e-3))
+    return m <= 1 or n > 2 * int(math.ceil(FILTER_TRANSIENT / (cutoff_hz * dt))) + MIN_DECIMATED * m
 
 
 def band_for_parts(fc: float, fc_max: float, n: int, dt: float, notes: list) -> float:

@@ -16,7 +16,7 @@ from tuning.diagnose.evidence.flexibility import J_RATIO, RHO_BOUNDS, ZETA_BOUND
     resonance_highpass
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
-from tuning.diagnose.rules import RESONANCE_F_RANGE, RESONANCE_FREQS, RESONANCE_ZETAS, SignificanceRule, f_test
+from tuning.diagnose.rules import AT_LOWER_BOUND, AT_UPPER_BOUND, RESONANCE_F_RANGE, RESONANCE_FREQS, RESONANCE_ZETAS, SignificanceRule, f_test
 from tuning.inverse_model import TorqueTerm
 from twin.errors import DataError
 
@@ -102,11 +102,11 @@ def try_flexibility(ctx, ev, selected, current: Scored, rule: SignificanceRule, 
         reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (output error)")
     if rule.require_ci and ci_ok is False:
         reasons.append("J_load / J: 95 % interval includes 0")
-    if e.zeta >= 0.99 * ZETA_BOUNDS[1]:
+    if e.zeta >= AT_UPPER_BOUND * ZETA_BOUNDS[1]:
         reasons.append(f"damping ratio at its bound {ZETA_BOUNDS[1]:g}: a broad trend, not a resonance peak")
-    if e.zeta <= 1.01 * ZETA_BOUNDS[0]:
+    if e.zeta <= AT_LOWER_BOUND * ZETA_BOUNDS[0]:
         reasons.append(f"damping ratio at its bound {ZETA_BOUNDS[0]:g}: a line, not a load resonance")
-    if e.rho >= 0.99 * RHO_BOUNDS[1]:
+    if e.rho >= AT_UPPER_BOUND * RHO_BOUNDS[1]:
         reasons.append(f"J_load / J at its bound {RHO_BOUNDS[1]:g}: no motor left to resonate against")
     # the matched J (the gap's band) lies between the motor's J (1 - rho) and the total J: a
     # band above the resonance sees the motor alone (a 10 s log at 8 kHz, compliance at 117 Hz:

@@ -3,7 +3,7 @@ band-passed motor position it predicts (output error).
 
 Used where the command channel hides an effect of the load beyond the gear: the gear
 compliance (``tuning.diagnose.evidence.flexibility``) and the play (``tuning.diagnose.evidence.play``). Why this channel
-(H18, docs/diagnosis.md):
+(docs/diagnosis.md):
 
 1. the current MEASUREMENT noise: the drive's loop follows the measured current, so the
    true current (the torque) differs from both the measured one and the reference replay

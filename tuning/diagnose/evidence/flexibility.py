@@ -1,4 +1,4 @@
-"""Flexibility (gear compliance) evidence for the gap diagnosis (H18).
+"""Flexibility (gear compliance) evidence for the gap diagnosis.
 
 A gear compliance makes the drive a two-mass system: the load ``J_load = rho J`` beyond
 a spring-damper (load frequency ``w0 = sqrt(k / J_load)``, damping ratio
@@ -13,7 +13,7 @@ a spring-damper (load frequency ``w0 = sqrt(k / J_load)``, damping ratio
   1 below the anti-resonance w0, J / J_m above it, a notch at w0 and a peak at the
   motor-side resonance w0 / sqrt(1 - rho).
 
-Why the evidence is forward (output error) and on its own channel (measured, H18,
+Why the evidence is forward (output error) and on its own channel (measured,
 docs/diagnosis.md): a resonance of 40-250 Hz lies above the gap's band on the command
 channel (half the current loop's bandwidth) or at its edge, where the flexible load
 changes the rigid model's effort by ~(f / f0)^2 only. In a wider band the current's
