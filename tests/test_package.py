@@ -196,7 +196,6 @@ def _public_definitions(tree: ast.Module):
                         yield f"{node.name}.{sub.name}", sub
 
 
-@pytest.mark.xfail(strict=False, reason="until the twin.effects and tuning.diagnose package splits merge")
 def test_every_public_function_and_class_has_a_docstring():
     bad = []
     for path in _library_modules().values():
@@ -208,15 +207,12 @@ def test_every_public_function_and_class_has_a_docstring():
     assert not bad, f"{len(bad)} public definitions without a docstring:\n  " + "\n  ".join(bad)
 
 
-@pytest.mark.xfail(strict=False, reason="until the twin.effects, viewer.monitor and tuning.diagnose package splits "
-                                        "and the big-log change of twin.axislog merge")
 def test_no_module_over_800_lines():
     bad = [f"{_rel(p)}: {n} lines" for p in _library_modules().values()
            if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES]
     assert not bad, f"modules over {MAX_MODULE_LINES} lines (split them by concept):\n  " + "\n  ".join(bad)
 
 
-@pytest.mark.xfail(strict=False, reason="until the tuning.diagnose package split merges (diagnose(): 182 lines)")
 def test_no_function_over_120_lines():
     bad = []
     for path in _library_modules().values():

@@ -265,7 +265,7 @@ def diagnose_stationary(stem: Path, payload_at: float, seed: int, *, name: Path 
 
     log = read_axis_log(Path(f"{stem}.csv")).slice_time(None, payload_at)
     d = diagnose(log, None, rng=np.random.default_rng(seed))
-    doc = d.to_dict()
+    doc = d.as_dict()
     if name is not None:
         doc["log"] = f"{name}.csv"
     doc["stretch_s"] = [float(log.t[0]), float(log.t[-1])]

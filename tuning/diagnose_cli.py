@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     print(format_summary(diag))
     with outputs.staging() as stage:
         if args.json:
-            stage.json("--json", diag.to_dict())
+            stage.json("--json", diag.as_dict())
         names = [p.name for p in write_plots(diag, stage.path("--plots"))] if args.plots else []
     if args.json:
         print(f"report: {args.json}")

@@ -118,7 +118,7 @@ def test_diagnose_on_windows_matches_the_drive_and_says_which(log60):
     # J from the inverse model within 2 % of the truth (filtered effort of an effect-free drive)
     assert d.matched["baseline"]["J"] == pytest.approx(bench.TRUE.J, rel=0.02)
     assert d.selected == []  # no friction in the generator
-    doc = d.to_dict()
+    doc = d.as_dict()
     assert doc["window"]["train"]["rows"] == 20_000 and doc["window"]["held"]["t0"] >= 42.0
     assert doc["notes"][0].startswith("log has 120,000 rows")
     text = format_summary(d)

@@ -1,4 +1,4 @@
-"""Flexibility (gear compliance) evidence for the gap diagnosis (H18).
+"""Flexibility (gear compliance) evidence for the gap diagnosis.
 
 A gear compliance makes the drive a two-mass system: the load ``J_load = rho J`` beyond
 a spring-damper (load frequency ``w0 = sqrt(k / J_load)``, damping ratio
@@ -13,12 +13,12 @@ a spring-damper (load frequency ``w0 = sqrt(k / J_load)``, damping ratio
   1 below the anti-resonance w0, J / J_m above it, a notch at w0 and a peak at the
   motor-side resonance w0 / sqrt(1 - rho).
 
-Why the evidence is forward (output error) and on its own channel (measured, H18,
+Why the evidence is forward (output error) and on its own channel (measured,
 docs/diagnosis.md): a resonance of 40-250 Hz lies above the gap's band on the command
 channel (half the current loop's bandwidth) or at its edge, where the flexible load
 changes the rigid model's effort by ~(f / f0)^2 only. In a wider band the current's
 measurement noise and the encoder's acceleration noise hide it; the forward evidence band
-(``tuning.evidence_band``: the true current rebuilt from u_q predicting the band-passed
+(``tuning.diagnose.evidence.band``: the true current rebuilt from u_q predicting the band-passed
 motor position) does not.
 
 :func:`flexibility_evidence` fits 1 / J (linear) and (f0, zeta, rho) (grid, then a bounded
@@ -37,7 +37,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import optimize, stats
 
-from tuning.evidence_band import MIN_PERIODS, OBS_FRACTION, EvidenceBand, observed_current
+from tuning.diagnose.evidence.band import MIN_PERIODS, OBS_FRACTION, EvidenceBand, observed_current
 
 EVIDENCE_BANDS = (1 / 10, 1 / 5)  # upper edges of the evidence band [fraction of the sample rate]
 ZETAS = (0.01, 0.02, 0.04, 0.08, 0.15)  # grid of damping ratios [-] (gear compliances: lightly damped)
