@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before any `import mujoco`: headless rendering
@@ -13,15 +14,39 @@ import pytest
 from tests import system  # noqa: E402  (after MUJOCO_GL is set)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-# Real measured data lives beside the repository (never copied into it).
-SHARED_DATA = Path(os.environ.get("SERVOTWIN_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
+
+
+def _shared_data_candidates() -> list[Path]:
+    """Where the real measured data may be (never copied into the repository): the
+    ``SERVOTWIN_SHARED_DATA`` folder if set, else ``../shared/data`` beside this checkout,
+    then beside the checkout this one was cloned from (a local ``origin``, as in a fresh
+    clone made for a check)."""
+    if os.environ.get("SERVOTWIN_SHARED_DATA"):
+        return [Path(os.environ["SERVOTWIN_SHARED_DATA"])]
+    found = [REPO_ROOT.parent / "shared" / "data"]
+    try:
+        origin = subprocess.run(["git", "-C", str(REPO_ROOT), "remote", "get-url", "origin"],
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        origin = ""
+    if origin and "://" not in origin and ":" not in origin.split("/")[0] and Path(origin).is_dir():
+        found.append(Path(origin).resolve().parent / "shared" / "data")
+    return found
+
+
+SHARED_DATA = next((p for p in _shared_data_candidates() if p.is_dir()), _shared_data_candidates()[0])
 
 
 @pytest.fixture
 def shared_data() -> Path:
-    """Folder of the real measured data (EMPS, KUKA KR300)."""
+    """Folder of the real measured data (EMPS, KUKA KR300). Missing: skipped outside CI
+    with one line saying where to put it, failed with CI=true (tests/system.py's rule)."""
     if not SHARED_DATA.is_dir():
-        pytest.fail(f"real data folder {SHARED_DATA} not found; set SERVOTWIN_SHARED_DATA")
+        message = (f"real data folder {SHARED_DATA} not found: put the project's shared/ folder beside the "
+                   "checkout or set SERVOTWIN_SHARED_DATA to its data/ folder")
+        if system.in_ci():
+            pytest.fail(message)
+        pytest.skip(message)
     return SHARED_DATA
 
 
