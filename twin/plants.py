@@ -1,17 +1,7 @@
 """The named plants the twin simulates (``get_plant``), in the kernel's coefficient form.
 
-Every plant is the paper's equations (1)-(2) (the q-axis reduction of a PMSM with its
-reflected load) written with eight coefficients::
-
-    di/dt = -a_e i + b_e u - c_emf w                 (electrical path, Fcn1)
-    dw/dt = -a_m w + b_m i - g_load T_load           (mechanical path, Fcn2)
-
-``coeffs() -> [a_e, b_e, c_emf, a_m, b_m, g_load, i_max, u_max]`` is the float64[8]
-layout of :mod:`twin.kernel`. For a physical motor (``Plant.from_motor``) a_e = R/L,
-b_e = 1/L, c_emf = Ke/L, a_m = B/J, b_m = Kt/J, g_load = 1/J, speed in rad/s. For the
-paper's identified transfer functions Fcn1 = b_e/(s + a_e) [A/V] and
-Fcn2 = b_m/(s + a_m) [rpm/A], c_emf = 0, no limits, and speed is in rpm (so speed-loop
-gains are in A/rpm).
+Each is a :class:`~twin.plant_model.Plant`: the paper's equations (1)-(2) in eight
+coefficients (the layout and the units are in :mod:`twin.plant_model`).
 
 Named plants (``get_plant``): ``paper`` (Fcn1 = 250/(s+150), Fcn2 = 2563.72/(s+2.06)),
 ``paper-matched`` (Fcn1 = 100/(s+97.16), Fcn2 = 2436.87/(s+1)), ``er20c-axis4``
