@@ -29,6 +29,7 @@ import numpy as np
 from scipy import signal
 
 from twin.errors import DataError
+from twin.metrics import rms
 from twin.params import check_range
 
 REGIME_NAMES: tuple[str, ...] = ("reversal", "low_speed", "acceleration", "high_effort", "constant_speed")
@@ -179,7 +180,7 @@ def gap_by_regime(residual: np.ndarray, split: RegimeSplit, *, after: np.ndarray
         row = {"regime": name, "time_share": n / r.size, "gap_share": sq / total if total > 0 else None,
                "rms_before": float(np.sqrt(sq / n))}
         if after is not None:
-            rms_a = float(np.sqrt(np.mean(np.asarray(after, dtype=float)[m] ** 2)))
+            rms_a = rms(np.asarray(after, dtype=float)[m])
             row["rms_after"] = rms_a
             row["reduction"] = 1.0 - rms_a / row["rms_before"] if row["rms_before"] > 0 else None
         rows.append(row)

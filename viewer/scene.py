@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from twin.metrics import rms
+
 GAP_WINDOW_S = 0.5
 GAP_GREEN_BELOW = 0.10
 GAP_AMBER_BELOW = 0.25
@@ -76,10 +78,10 @@ def grade_gap(measured: np.ndarray, twin: np.ndarray, floor: float = GAP_FLOOR) 
     ok = np.isfinite(measured) & np.isfinite(twin)
     if not ok.any():
         return Gap(float("nan"), float("nan"), "none")
-    rms = float(np.sqrt(np.mean((measured[ok] - twin[ok]) ** 2)))
-    ratio = rms / max(float(np.sqrt(np.mean(measured[ok] ** 2))), floor)
+    gap = rms(measured[ok] - twin[ok])
+    ratio = gap / max(rms(measured[ok]), floor)
     level = "green" if ratio < GAP_GREEN_BELOW else "amber" if ratio < GAP_AMBER_BELOW else "red"
-    return Gap(rms, ratio, level)
+    return Gap(gap, ratio, level)
 
 
 def link_node_names(urdf, root: str) -> dict[str, str]:

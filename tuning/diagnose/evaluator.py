@@ -11,10 +11,10 @@ import numpy as np
 
 from tuning.diagnose.command import CommandLoop
 from tuning.diagnose.forms import Form
-from tuning.diagnose.signals import rms
 from tuning.inverse_model import InverseFit, fit_inverse
 from twin.axislog import AxisLog
 from twin.errors import DataError, ParameterError
+from twin.metrics import rms
 
 
 @dataclass

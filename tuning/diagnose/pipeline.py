@@ -19,7 +19,7 @@ from tuning.diagnose.forms import make_context
 from tuning.diagnose.result import CandidateResult, GapDiagnosis
 from tuning.diagnose.rules import (BAND_RANGE, CURRENT_LOOP_BAND, DEFAULT_BAND, DEFAULT_HOLDOUT, HOLDOUT_RANGE,
                                    HOPELESS_P, MIN_BAND, SignificanceRule)
-from tuning.diagnose.signals import band_for_parts, decimate_log, rms
+from tuning.diagnose.signals import band_for_parts, decimate_log
 from tuning.diagnose.split import check_suitable, time_split
 from tuning.diagnose.stationarity import check_stationarity
 from tuning.regimes import RegimeThresholds, classify_regimes, gap_by_frequency, gap_by_position, gap_by_regime
@@ -27,6 +27,7 @@ from tuning.windows import DIAGNOSE_RULE, WindowRule, choose_windows
 from twin.axislog import AxisLog
 from twin.effects import EFFECT_NAMES
 from twin.errors import DataError, ParameterError
+from twin.metrics import rms
 from twin.params import check_range
 
 

@@ -16,11 +16,6 @@ from twin.errors import DataError
 POSE_COLUMNS = ("q2", "q3")  # joint angles [rad] of the arm's pose the gravity of axes 2-3 depends on
 
 
-def rms(x: np.ndarray) -> float:
-    """Root mean square of ``x``."""
-    return float(np.sqrt(np.mean(np.square(x))))
-
-
 @functools.lru_cache(maxsize=64)
 def sos(wn: float) -> np.ndarray:
     """4th-order Butterworth low-pass at ``wn`` (fraction of Nyquist), second-order sections (cached)."""

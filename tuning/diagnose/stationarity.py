@@ -11,10 +11,11 @@ from tuning.diagnose.evaluator import Evaluator, Scored
 from tuning.diagnose.rules import (N_CELLS, POS_BINS, STATE_ACCELERATION, STATE_MIN_SAMPLES, STATE_SPEEDS,
                                    STATIONARITY_COVERAGE, STATIONARITY_EXCESS, STATIONARITY_MIN_AFTER,
                                    STATIONARITY_RATIO, STATIONARITY_WINDOWS)
-from tuning.diagnose.signals import decimate_log, rms
+from tuning.diagnose.signals import decimate_log
 from tuning.inverse_model import fit_inverse
 from twin.axislog import AxisLog
 from twin.errors import DataError, ParameterError
+from twin.metrics import rms
 
 
 def _state_cells(pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, pos_range: tuple, v_scale: float,

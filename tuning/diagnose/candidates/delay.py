@@ -16,11 +16,12 @@ from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
 from tuning.diagnose.rules import (CHANNEL_DELAY_SAMPLES, MIN_DELAY_SAMPLES, UNSTABLE_REPLAY, VOLTAGE_BAND,
                                    SignificanceRule, drive_delay_max, f_test)
-from tuning.diagnose.signals import decimate_log, filled, rms, with_channel
+from tuning.diagnose.signals import decimate_log, filled, with_channel
 from tuning.inverse_model import filtered_motion, param_intervals
 from twin.axislog import AxisLog
 from twin.effects import delay_signal
 from twin.errors import DataError
+from twin.metrics import rms
 
 
 def delay_form(ctx: Context, d: float, scanned: int) -> Form:
