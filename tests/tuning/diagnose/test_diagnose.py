@@ -313,8 +313,8 @@ def test_two_mass_split_is_three_times_the_speed_loop_bandwidth():
 @pytest.mark.slow
 def test_backlash_log_is_not_taken_for_flexibility():
     from bench.gap_benchmark import make_log
-    # seed 83's first backlash log (play 0.065 rad, J_load 3.1e-5 kg m^2, 8 kHz): before H17
-    # the unrestricted two-mass form took it for a 27 Hz "flexibility"; restricted above the
+    # seed 83's first backlash log (play 0.065 rad, J_load 3.1e-5 kg m^2, 8 kHz): before the two-mass form was
+    # restricted, it (unrestricted) took it for a 27 Hz "flexibility"; restricted above the
     # split it removes 9 %. Backlash itself is missed here now: the play form removes 14 %
     # (even the true width only 13 %); the two-mass form below the split found it at 24 %
     # but was dropped for backlash (a 25 % false alarm on an effect-free log, docs).
@@ -437,7 +437,7 @@ def test_flexibility_above_the_gap_band_is_found_on_its_evidence_band():
 
     from bench.gap_benchmark import make_log
     # a 2 kHz benchmark log whose load resonance (106.3 Hz, zeta 0.095, J_load 4.2e-5) lies
-    # above the gap's band (~100 Hz): before H18 nothing was significant there (flexibility
+    # above the gap's band (~100 Hz): before the forward evidence band nothing was significant there (flexibility
     # -0 % held-out: the integrated two-mass form); measured now: flexibility first, 44 %
     # of the held-out output error removed on its band (19-200 Hz), f0 106.4 Hz
     log = make_log("flexibility", np.random.default_rng(114))
