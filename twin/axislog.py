@@ -46,7 +46,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from twin.decimal_parse import EXACT_P10, P10_HI, P10_LO, parse_csv_block
-from twin.errors import LogFormatError
+from twin.errors import LogFormatError, ParameterError
+from twin.structure import DriveStructure
 
 FORMAT = "axis-log/1"
 MOTION_COLUMNS = ("pos", "vel")
@@ -324,6 +325,15 @@ def _check_meta(meta: Any, where: str) -> None:
             lam = g.get("lambda")
             if lam is not None and (not _is_number(lam) or not 0 < lam <= 2):
                 bad(f"controller.{loop}.lambda", lam, "a number in (0, 2] (1 = integer order)")
+        _check_structure(ctl, None, where)
+
+
+def _check_structure(ctl: dict, dt: float | None, where: str) -> None:
+    """Validate ``controller.structure`` / ``controller.u_max`` (:class:`twin.structure.DriveStructure`)."""
+    try:
+        DriveStructure.from_meta(ctl, dt)
+    except ParameterError as exc:
+        raise LogFormatError(f"{where}: field {exc}") from None
 
 
 def _jitter(t: np.ndarray) -> float:
@@ -366,6 +376,9 @@ def _finish(t, cols, meta, where, locate, path) -> AxisLog:
     unknown = [n for n in cols if n not in KNOWN_COLUMNS]
     if unknown:
         warnings.append(f"unknown column(s) kept but not interpreted: {', '.join(unknown)}")
+    ctl = meta.get("controller")
+    if isinstance(ctl, dict) and ctl.get("dt") is None and ctl.get("structure") and t.size >= 2:
+        _check_structure(ctl, float(np.median(d)), where)   # Nyquist etc. against the log's dt
     jit = _jitter(t)
     if t.size >= 3:
         med = float(np.median(d))
