@@ -20,6 +20,22 @@ per call).
 Outputs at sample k: ``speed[k] = w_k``, ``i_q[k] = i_k``, ``u_q[k] = u_k`` (the voltage
 applied from t_k on; :func:`closed_loop_record` adds ``i_q_ref[k] = i_ref_k``); with ``stride`` s, row r holds sample k = r s, Tr = ceil(T / s).
 
+Declared structure (``structure=``, :mod:`twin.structure`; default the textbook cascade,
+bit for bit the loop above): the speed loop sees a speed ESTIMATE instead of w
+(``measured`` = w; ``difference`` = backward difference over one current-loop sample of
+the position theta (trapezoid of w, theta_0 = 0) quantized down to whole encoder counts
+2 pi / counts [rad] (speed unit rad/s); ``filtered_difference`` = the same through the
+first-order low-pass w_f += (1 - exp(-2 pi f_c dt)) (diff - w_f)); the speed loop runs
+at k = 0, ks, 2ks, ... (speed_loop_dt = ks dt; its FOPI discretized at ks dt) and i_ref is
+held in between; the current loop's integrator is clamped to |ki I| <= limit [V]; the
+back-EMF feed-forward adds ke x (speed estimate) to the PI output (ke NaN = the plant's
+c_emf / b_e); that sum is ``u_q`` (logged BEFORE delay and inverter limit); the applied
+voltage is u_q delayed by nd whole samples (zero for k < nd; a fractional delay
+voltage_delay_s / dt is rounded to the nearest sample by
+:meth:`twin.structure.DriveStructure.vector`, halves up; the kernel has no sub-sample
+delay) then clipped to +-u_max of the structure (the inverter). The coefficient slot
+u_max (c[7]) stays the current PI's own output clamp.
+
 Divergence: a row whose |w| exceeds ``1e3 (max|ref| + 1) + 10 g_load max|T| T dt`` (its
 speed unit), whose |i| exceeds 1e3 i_max (1e9 A without a limit), or that becomes
 non-finite stops early and is flagged; its remaining outputs hold the last recorded
@@ -46,6 +62,9 @@ from numba import njit, prange
 
 from twin.errors import ParameterError
 from twin.fractional import integrator_coefficients
+from twin.kernel_structure import row_structured
+from twin.structure import (N_STRUCT, S_DELAY, S_EST_COUNTS, S_EST_LOWPASS, S_EST_METHOD, S_FF_KE,
+                            S_I_INT_LIMIT, S_SPEED_DIV, S_U_MAX, TEXTBOOK)
 
 N_COEFFS = 8
 N_GAINS = 6
@@ -309,6 +328,25 @@ def _batch(coeffs, gains, d_i, al_i, be_i, d_s, al_s, be_s, ref, load, dt, strid
         diverged[p] = div
 
 
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
+def _batch_s(coeffs, gains, d_i, al_i, be_i, d_s, al_s, be_s, ref, load, dt, stride, mode,
+             target, wts, step, w_bound, out_w, out_i, out_u, out_ir, stats, cost, diverged, sv):
+    """:func:`_batch` with a declared structure vector ``sv`` (``row_structured``)."""
+    n = gains.shape[0]
+    nc = coeffs.shape[0]
+    for p in prange(n):
+        c = coeffs[p % nc]
+        phi, gam = zoh_matrices(c, dt)
+        rec = 1 if mode == 0 else 0
+        srow = 1 if mode == 3 else 0
+        cst, div = row_structured(c, gains[p], phi, gam, d_i[p], al_i[p], be_i[p], d_s[p], al_s[p],
+                                  be_s[p], ref, load, dt, stride, mode, target, wts, step, w_bound,
+                                  out_w[p * rec], out_i[p * rec], out_u[p * rec], out_ir[p * rec],
+                                  stats[p * srow], sv)
+        cost[p] = cst
+        diverged[p] = div
+
+
 # ----------------------------------------------------------------------------- checks
 def _as_rows(x, width: int, what: str) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
@@ -365,10 +403,30 @@ def _stride(stride) -> int:
     return int(stride)
 
 
-def _run(coeffs, gains, ref, dt, load, stride, mode, target=None, wts=None, step=None):
+def _structure(structure) -> np.ndarray:
+    if structure is None:
+        return TEXTBOOK
+    sv = np.asarray(structure, dtype=np.float64)
+    if sv.shape != (N_STRUCT,):
+        raise ParameterError(f"structure must be a float64[{N_STRUCT}] vector (twin.structure "
+                             f"DriveStructure.vector), got shape {sv.shape}")
+    ok = (sv[S_FF_KE] >= 0.0 or math.isnan(sv[S_FF_KE])) and sv[S_EST_METHOD] in (0.0, 1.0, 2.0) \
+        and sv[S_EST_COUNTS] >= 0.0 and sv[S_SPEED_DIV] >= 1.0 and sv[S_DELAY] >= 0.0 \
+        and sv[S_SPEED_DIV] == int(sv[S_SPEED_DIV]) and sv[S_DELAY] == int(sv[S_DELAY]) \
+        and sv[S_I_INT_LIMIT] > 0.0 and sv[S_U_MAX] > 0.0 \
+        and (sv[S_EST_METHOD] != 2.0 or sv[S_EST_LOWPASS] > 0.0)
+    if not ok:
+        raise ParameterError(f"structure vector {sv.tolist()} is out of range: ke >= 0 or NaN, method 0/1/2, "
+                             "counts >= 0, speed divisor and delay whole numbers >= 1 / >= 0, limits > 0, "
+                             "lowpass > 0 for method 2")
+    return np.ascontiguousarray(sv)
+
+
+def _run(coeffs, gains, ref, dt, load, stride, mode, target=None, wts=None, step=None, structure=None):
     c, g, r, dt, ld, n = _validate(coeffs, gains, ref, dt, load)
+    sv = _structure(structure)
     d_i, al_i, be_i = integrator_coefficients(g[:, 2], dt)
-    d_s, al_s, be_s = integrator_coefficients(g[:, 5], dt)
+    d_s, al_s, be_s = integrator_coefficients(g[:, 5], dt * sv[S_SPEED_DIV])
     # rows with lam == 1 need no sections at all: their coefficients are exactly 0.
     if np.all(g[:, 2] == 1.0):
         al_i, be_i = np.zeros((n, 0)), np.zeros((n, 0))
@@ -387,14 +445,18 @@ def _run(coeffs, gains, ref, dt, load, stride, mode, target=None, wts=None, step
     st = np.zeros(3) if step is None else step
     cost = np.zeros(n)
     div = np.zeros(n, dtype=np.bool_)
-    _batch(c, g, d_i, np.ascontiguousarray(al_i), np.ascontiguousarray(be_i), d_s,
-           np.ascontiguousarray(al_s), np.ascontiguousarray(be_s), r, ld, dt, stride, mode,
-           tgt, w3, st, w_bound, out[0], out[1], out[2], out[3], stats, cost, div)
+    args = (c, g, d_i, np.ascontiguousarray(al_i), np.ascontiguousarray(be_i), d_s,
+            np.ascontiguousarray(al_s), np.ascontiguousarray(be_s), r, ld, dt, stride, mode,
+            tgt, w3, st, w_bound, out[0], out[1], out[2], out[3], stats, cost, div)
+    if np.array_equal(sv, TEXTBOOK):
+        _batch(*args)                     # the textbook cascade: its own compiled row
+    else:
+        _batch_s(*args, sv)
     return out, cost, div, stats
 
 
 # ----------------------------------------------------------------------------- public
-def closed_loop_batch(coeffs, gains, ref, dt, *, load=None, stride=1) -> BatchOutput:
+def closed_loop_batch(coeffs, gains, ref, dt, *, load=None, stride=1, structure=None) -> BatchOutput:
     """Simulate n cascaded-loop parameter sets on one reference.
 
     Args:
@@ -405,6 +467,8 @@ def closed_loop_batch(coeffs, gains, ref, dt, *, load=None, stride=1) -> BatchOu
         dt: Loop period [s].
         load: Load torque [T] [N m] (equivalent amperes for the paper plants), or None.
         stride: Keep every stride-th sample.
+        structure: The drive's structure vector float64[8]
+            (:meth:`twin.structure.DriveStructure.vector`), or None: the textbook cascade.
 
     Returns:
         BatchOutput with arrays [n, ceil(T/stride)] and diverged [n].
@@ -412,32 +476,32 @@ def closed_loop_batch(coeffs, gains, ref, dt, *, load=None, stride=1) -> BatchOu
     Raises:
         ParameterError: bad shapes, non-finite values, gains out of range.
     """
-    return closed_loop_record(coeffs, gains, ref, dt, load=load, stride=stride)[0]
+    return closed_loop_record(coeffs, gains, ref, dt, load=load, stride=stride, structure=structure)[0]
 
 
-def closed_loop_record(coeffs, gains, ref, dt, *, load=None, stride=1):
+def closed_loop_record(coeffs, gains, ref, dt, *, load=None, stride=1, structure=None):
     """:func:`closed_loop_batch` plus the speed-loop output.
 
     Returns:
         (BatchOutput, i_q_ref [n, Tr] [A]): the current reference i_ref_k at each kept sample.
     """
     s = _stride(stride)
-    out, _, div, _ = _run(coeffs, gains, ref, dt, load, s, _MODE_RECORD)
+    out, _, div, _ = _run(coeffs, gains, ref, dt, load, s, _MODE_RECORD, structure=structure)
     return BatchOutput(out[0], out[1], out[2], div), out[3]
 
 
-def itae_batch(coeffs, gains, ref, dt, *, load=None) -> np.ndarray:
+def itae_batch(coeffs, gains, ref, dt, *, load=None, structure=None) -> np.ndarray:
     """ITAE = integral t |ref - w| dt of each row (trapezoid on t_k = k dt), no big arrays.
 
     Units: [speed unit * s^2]. +inf where the row diverged. Arguments as
     :func:`closed_loop_batch`.
     """
-    _, cost, _, _ = _run(coeffs, gains, ref, dt, load, 1, _MODE_ITAE)
+    _, cost, _, _ = _run(coeffs, gains, ref, dt, load, 1, _MODE_ITAE, structure=structure)
     return cost
 
 
 def step_cost_batch(coeffs, gains, ref, dt, *, load=None, band=0.02, tail_start=None,
-                    target=None) -> StepCost:
+                    target=None, structure=None) -> StepCost:
     """ITAE and step metrics of each row in one pass (no [n, T] arrays), see :class:`StepCost`.
 
     Args:
@@ -469,13 +533,13 @@ def step_cost_batch(coeffs, gains, ref, dt, *, load=None, band=0.02, tail_start=
     if isinstance(k_tail, bool) or int(k_tail) != k_tail or not 0 <= int(k_tail) <= T - 1:
         raise ParameterError(f"tail_start = {tail_start!r} must be a sample index in [0, {T - 1}]")
     step = np.array([tgt, band, float(int(k_tail))])
-    _, cost, div, st = _run(coeffs, gains, ref, dt, load, 1, _MODE_STEP, step=step)
+    _, cost, div, st = _run(coeffs, gains, ref, dt, load, 1, _MODE_STEP, step=step, structure=structure)
     return StepCost(cost, st[:, 0].copy(), st[:, 1].copy(), st[:, 2].copy(), st[:, 3].copy(),
                     st[:, 4].copy(), div)
 
 
 def tracking_cost_batch(coeffs, gains, ref, dt, target, stride, *, channel="speed",
-                        load=None, channels=None, weights=None) -> np.ndarray:
+                        load=None, channels=None, weights=None, structure=None) -> np.ndarray:
     """Integral of (target - y)^2 dt against a measured series (the paper's matching cost).
 
     One channel (``channel``), or a weighted sum over several (``channels``):
@@ -520,7 +584,7 @@ def tracking_cost_batch(coeffs, gains, ref, dt, target, stride, *, channel="spee
     for name, row, wt in zip(names, t.reshape(len(names), tr), wv):
         j = CHANNELS.index(name)
         tgt3[j], w3[j] = row, wt
-    _, cost, _, _ = _run(coeffs, gains, ref, dt, load, s, _MODE_TRACK, tgt3, w3)
+    _, cost, _, _ = _run(coeffs, gains, ref, dt, load, s, _MODE_TRACK, tgt3, w3, structure=structure)
     return cost
 
 
