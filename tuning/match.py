@@ -25,10 +25,12 @@ Two ways, chosen by ``method``:
     in log coordinates, with a batched finite-difference Jacobian (one kernel call for
     all columns).
 
-    Limit (measured, see tests): the kernel feeds the TRUE speed back. A drive whose
-    speed loop sees a lagging estimate (backward difference of the encoder, filters) is
-    matched with J within ~0.3 % but R off by 1-9 % and B by up to ~50 % (a 1 kHz
-    estimate filter); the twin needs that measurement model to do better.
+    The replay runs the drive structure the log declares (``controller.structure`` and
+    ``controller.u_max``, :mod:`twin.structure`): speed estimate, speed-loop rate,
+    back-EMF feed-forward, voltage delay, integrator clamp, inverter limit. Without a
+    declaration it is the textbook cascade, fed the TRUE speed; a drive whose speed loop
+    sees an undeclared lagging estimate is matched with J within ~0.3 % but R off by 1-9 %
+    and B by up to ~50 % (a 1 kHz estimate filter, measured).
 (b) ``inverse`` (no controller, or on request): :func:`tuning.inverse_model.fit_inverse`
     (effort predicted from measured motion; R, L from the voltage equation).
 
@@ -73,6 +75,7 @@ from twin.kernel import closed_loop_batch, tracking_cost_batch
 from twin.metrics import rms
 from twin.params import CascadeGains, FOPIGains, MotorParams
 from twin.plants import Plant, get_plant
+from twin.structure import TEXTBOOK, DriveStructure
 from tuning.inverse_model import fit_inverse
 from tuning.pso import pso
 from tuning.space import Param, ParamSpace
@@ -310,11 +313,12 @@ class _Replay:
     gains: np.ndarray          # [6]
     scale: float               # plant speed unit per rad/s
     skip: int = 0              # first rows replayed but not scored (a window's lead-in)
+    structure: np.ndarray = field(default_factory=lambda: TEXTBOOK)  # the log's declared drive structure (twin.structure vector)
 
     def truncated(self, n_rows: int) -> "_Replay":
         cut = (lambda x: None if x is None else x[:n_rows])
         return _Replay(self.ref[: n_rows * self.stride], self.dt, self.stride, self.speed[:n_rows],
-                       cut(self.i_q), cut(self.u_q), self.gains, self.scale, self.skip)
+                       cut(self.i_q), cut(self.u_q), self.gains, self.scale, self.skip, self.structure)
 
 
 def _replay(log, speed_scale: float) -> _Replay:
@@ -349,7 +353,26 @@ def _replay(log, speed_scale: float) -> _Replay:
         raise LogFormatError(f"{where}: closed-loop replay needs a measured 'vel' or 'pos' column")
     i_q, u_q = (_interp_missing(np.asarray(cols[c], float), c, where) if c in cols else None
                 for c in ("i_q", "u_q"))
-    return _Replay(ref, dt_c, stride, speed, i_q, u_q, _gains(ctrl, speed_scale, where), speed_scale)
+    return _Replay(ref, dt_c, stride, speed, i_q, u_q, _gains(ctrl, speed_scale, where), speed_scale,
+                   structure=_structure_vector(meta, dt_c, speed_scale, where))
+
+
+def _structure_vector(meta: dict, dt: float, speed_scale: float, where: str) -> np.ndarray:
+    """The kernel structure vector of what the log declares (``controller.structure``, ``u_max``).
+
+    The feed-forward uses the log's ``motor.ke`` [V s/rad] (the drive's setting) when given,
+    else the replayed plant's own ke.
+    """
+    try:
+        s = DriveStructure.from_meta(meta.get("controller"), dt)
+    except ParameterError as exc:
+        raise LogFormatError(f"{where}: field {exc}") from None
+    ke = (meta.get("motor") or {}).get("ke")
+    sv = s.vector(dt, ke=None if ke is None else float(ke))
+    if speed_scale != 1.0 and not np.array_equal(sv, TEXTBOOK):
+        raise ParameterError(f"{where}: a declared controller.structure needs a plant with speed in rad/s "
+                             "(the paper plants run in rpm); match with the physical parameters")
+    return sv
 
 
 def _channels(rp: _Replay) -> list[tuple[str, np.ndarray, float]]:
@@ -369,7 +392,8 @@ def _residuals(model: _Model, rp: _Replay, values: np.ndarray) -> np.ndarray:
     ``sum(r**2)`` of a row is the cost of the module docstring (equation 5 per channel,
     normalized). Diverged rows get residuals of 1e3 (far worse than any fit).
     """
-    out = closed_loop_batch(model.coeffs(values), rp.gains, rp.ref, rp.dt, stride=rp.stride)
+    out = closed_loop_batch(model.coeffs(values), rp.gains, rp.ref, rp.dt, stride=rp.stride,
+                            structure=rp.structure)
     sims = {"speed": out.speed, "i_q": out.i_q, "u_q": out.u_q}
     k = rp.skip
     r = np.concatenate([(sims[name][:, k:] - target[None, k:]) / math.sqrt(norm)
@@ -393,7 +417,7 @@ def _swarm_cost(model: _Model, rp: _Replay) -> Callable[[np.ndarray], np.ndarray
 
     def cost(values: np.ndarray) -> np.ndarray:
         return tracking_cost_batch(model.coeffs(values), rp.gains, rp.ref, rp.dt, target, rp.stride,
-                                   channels=names, weights=weights)
+                                   channels=names, weights=weights, structure=rp.structure)
 
     return cost
 
@@ -467,7 +491,8 @@ ReplayInput = _Replay
 
 def _replay_error(model: _Model, rp: _Replay, values: np.ndarray, rows: slice) -> dict:
     """Speed-channel gap [rad/s] of a replay with ``values`` on the given output rows."""
-    out = closed_loop_batch(model.coeffs(values), rp.gains, rp.ref, rp.dt, stride=rp.stride)
+    out = closed_loop_batch(model.coeffs(values), rp.gains, rp.ref, rp.dt, stride=rp.stride,
+                            structure=rp.structure)
     if out.diverged[0]:
         return {"rms": math.inf, "nrmse": math.inf}
     meas = rp.speed[rows] / rp.scale

@@ -22,12 +22,13 @@ applied from t_k on; :func:`closed_loop_record` adds ``i_q_ref[k] = i_ref_k``); 
 
 Declared structure (``structure=``, :mod:`twin.structure`; default the textbook cascade,
 bit for bit the loop above): the speed loop sees a speed ESTIMATE instead of w
-(``measured`` = w; ``difference`` = backward difference over one current-loop sample of
-the position theta (trapezoid of w, theta_0 = 0) quantized down to whole encoder counts
-2 pi / counts [rad] (speed unit rad/s); ``filtered_difference`` = the same through the
-first-order low-pass w_f += (1 - exp(-2 pi f_c dt)) (diff - w_f)); the speed loop runs
-at k = 0, ks, 2ks, ... (speed_loop_dt = ks dt; its FOPI discretized at ks dt) and i_ref is
-held in between; the current loop's integrator is clamped to |ki I| <= limit [V]; the
+sampled at the speed loop's rate (``measured`` = w; ``difference`` = backward difference
+over one speed-loop period ks dt of the position theta (trapezoid of w, theta_0 = 0)
+quantized down to whole encoder counts 2 pi / counts [rad] (speed unit rad/s);
+``filtered_difference`` = the same through the first-order low-pass
+w_f += (1 - exp(-2 pi f_c ks dt)) (diff - w_f)); the speed loop runs at k = 0, ks, 2ks, ...
+(speed_loop_dt = ks dt; its FOPI discretized at ks dt) and holds its estimate, reference
+sample and i_ref in between; the current loop's integrator is clamped to |ki I| <= limit [V]; the
 back-EMF feed-forward adds ke x (speed estimate) to the PI output (ke NaN = the plant's
 c_emf / b_e); that sum is ``u_q`` (logged BEFORE delay and inverter limit); the applied
 voltage is u_q delayed by nd whole samples (zero for k < nd; a fractional delay

@@ -68,13 +68,13 @@ def _unpack(sv, c, dt):
     ff_ke = c[2] / c[1] if math.isnan(sv[0]) else sv[0]
     est = int(sv[1])
     q_enc = 2.0 * math.pi / sv[2] if sv[2] > 0.0 else 0.0
-    a_lp = 1.0 - math.exp(-2.0 * math.pi * sv[3] * dt) if est == 2 else 1.0
+    a_lp = 1.0 - math.exp(-2.0 * math.pi * sv[3] * dt * sv[4]) if est == 2 else 1.0   # at the speed-loop rate
     return ff_ke, est, q_enc, a_lp, int(sv[4]), int(sv[5]), sv[6], sv[7]
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
 def _estimate(est, ss, q_enc, a_lp, dt, k):
-    """Speed estimate from the position ss[0] (quantized to q_enc [rad]; 0 = none) [rad/s]."""
+    """Speed estimate from the position ss[0] (quantized to q_enc [rad]; 0 = none) over dt [s] [rad/s]."""
     th_q = math.floor(ss[0] / q_enc) * q_enc if q_enc > 0.0 else ss[0]
     diff = (th_q - ss[1]) / dt if k > 0 else 0.0
     ss[1] = th_q
@@ -118,6 +118,7 @@ def row_structured(c, g, phi, gam, d_i, al_i, be_i, d_s, al_s, be_s, ref, load, 
     # the declared structure (twin.structure slots; TEXTBOOK = the plain cascade)
     ff_ke, est, q_enc, a_lp, ks, nd, ilim, u_inv = _unpack(sv, c, dt)
     ubuf = np.zeros(max(nd, 1))
+    w_fb = 0.0
     ss = np.zeros(3)                        # theta, quantized theta of the previous sample, w_f
     i_ref = 0.0
     st_s = np.array([0.0, 0.0, 0.0, 0.5 * (dt * ks)])
@@ -146,8 +147,8 @@ def row_structured(c, g, phi, gam, d_i, al_i, be_i, d_s, al_s, be_s, ref, load, 
     r = 0
     for k in range(T):
         e_s = ref[k] - w
-        w_fb = w if est == 0 else _estimate(est, ss, q_enc, a_lp, dt, k)
-        if k % ks == 0:
+        if k % ks == 0:                     # the speed loop: estimate, error, output; all held until its next sample
+            w_fb = w if est == 0 else _estimate(est, ss, q_enc, a_lp, dt * ks, k)
             i_ref = fopi_clamped(ref[k] - w_fb, kp_s, ki_s, i_lim, math.inf, d_s, al_s, be_s, y_s, st_s)
         u = fopi_clamped(i_ref - i, kp_i, ki_i, u_lim, ilim, d_i, al_i, be_i, y_i, st_i)
         if ff_ke != 0.0:

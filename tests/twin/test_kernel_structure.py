@@ -44,22 +44,22 @@ def reference(c, g, ref, dt, s: DriveStructure, ke=None):
     ilim = s.current_integrator_limit_v or math.inf
     inv = s.u_max or math.inf
     x = np.zeros(2)
-    theta = th_prev = w_f = i_ref = 0.0
+    theta = th_prev = w_f = i_ref = w_est = 0.0
     st_s, st_i = [0.0, 0.0], [0.0, 0.0]
     hist = [0.0] * nd
     out = np.zeros((3, ref.size))
     for k in range(ref.size):
         i, w = x
-        if s.speed_method in (None, "measured"):
-            w_est = w
-        else:
-            th = math.floor(theta / q) * q if q else theta
-            d = (th - th_prev) / dt if k else 0.0
-            th_prev = th
-            w_f = d if s.speed_method == "difference" else \
-                w_f + (1 - math.exp(-2 * math.pi * s.lowpass_hz * dt)) * (d - w_f)
-            w_est = w_f
-        if k % ks == 0:
+        if k % ks == 0:       # the speed loop: estimate at its own rate, everything held in between
+            if s.speed_method in (None, "measured"):
+                w_est = w
+            else:
+                th = math.floor(theta / q) * q if q else theta
+                d = (th - th_prev) / (ks * dt) if k else 0.0
+                th_prev = th
+                w_f = d if s.speed_method == "difference" else \
+                    w_f + (1 - math.exp(-2 * math.pi * s.lowpass_hz * ks * dt)) * (d - w_f)
+                w_est = w_f
             i_ref = _pi(ref[k] - w_est, g[3], g[4], i_max, math.inf, st_s, ks * dt)
         u = _pi(i_ref - i, g[0], g[1], u_lim, ilim, st_i, dt)
         if s.bemf_feedforward:
@@ -76,6 +76,7 @@ CASES = {
     "textbook": DriveStructure(),
     "bemf_feedforward": DriveStructure(bemf_feedforward=True),
     "difference": DriveStructure(speed_method="difference", encoder_counts=4096),
+    "difference_slow_loop": DriveStructure(speed_method="difference", encoder_counts=4096, speed_loop_dt=3 * DT),
     "filtered_difference": DriveStructure(speed_method="filtered_difference", encoder_counts=131072,
                                           lowpass_hz=800.0),
     "speed_loop_dt": DriveStructure(speed_loop_dt=4 * DT),

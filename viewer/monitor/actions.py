@@ -67,7 +67,7 @@ def replay_twin(log, plant) -> dict[str, np.ndarray]:
     from twin.kernel import closed_loop_batch
 
     rp = prepare_replay(log, plant.speed_scale)
-    out = closed_loop_batch(plant.coeffs(), rp.gains, rp.ref, rp.dt, stride=rp.stride)
+    out = closed_loop_batch(plant.coeffs(), rp.gains, rp.ref, rp.dt, stride=rp.stride, structure=rp.structure)
     n = len(log.t)
     vel = np.full(n, np.nan)
     i_q = np.full(n, np.nan)
