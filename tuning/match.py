@@ -344,7 +344,7 @@ def _replay(log, speed_scale: float) -> _Replay:
             raise LogFormatError(f"{where}: side 'link' needs gear_ratio for replay (the drive runs on the motor)")
         ratio = float(meta["gear_ratio"])
     k = ratio * speed_scale
-    ref = np.repeat(_interp_missing(np.asarray(cols["vel_ref"], float), "vel_ref", where) * k, stride)
+    ref = _loop_reference(_interp_missing(np.asarray(cols["vel_ref"], float), "vel_ref", where) * k, stride)
     if "pos" in cols:  # zero-phase central difference: logged speeds are often lagging estimates
         speed = np.gradient(_interp_missing(np.asarray(cols["pos"], float), "pos", where), dt_log) * k
     elif "vel" in cols:
@@ -355,6 +355,29 @@ def _replay(log, speed_scale: float) -> _Replay:
                 for c in ("i_q", "u_q"))
     return _Replay(ref, dt_c, stride, speed, i_q, u_q, _gains(ctrl, speed_scale, where), speed_scale,
                    structure=_structure_vector(meta, dt_c, speed_scale, where))
+
+
+def _loop_reference(vel_ref: np.ndarray, stride: int) -> np.ndarray:
+    """The reference at the loop rate [plant speed unit] from the logged one (``stride`` loop samples a row).
+
+    Between logged rows r and r + 1 the reference is held (a step: an isolated change, or
+    no change) or, where it moves over consecutive rows (a profile: row r changes and so
+    does row r - 1 or r + 1), interpolated linearly: such a profile changed between the
+    logged samples at the drive's own rate. Holding a moving profile biases the matched R
+    and L (measured on drivezoo: the current loop chases a staircase the drive never saw).
+    """
+    held = np.repeat(vel_ref, stride)
+    if stride == 1 or vel_ref.size < 3:
+        return held
+    d = np.diff(vel_ref)
+    moving = d != 0.0
+    both = moving & (np.r_[False, moving[:-1]] | np.r_[moving[1:], False])
+    if not both.any():
+        return held
+    row = np.repeat(np.arange(vel_ref.size), stride)
+    frac = np.tile(np.arange(stride) / stride, vel_ref.size)
+    step = np.r_[np.where(both, d, 0.0), 0.0]
+    return held + frac * step[row]
 
 
 def _structure_vector(meta: dict, dt: float, speed_scale: float, where: str) -> np.ndarray:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -38,6 +39,8 @@ class Response:
         plant: The plant simulated.
         gains: The controller gains.
         dt: Loop period [s].
+        structure: The drive structure that ran (:class:`twin.structure.DriveStructure`),
+            None for the textbook cascade; :meth:`to_axis_log` writes it.
     """
 
     t: np.ndarray
@@ -47,6 +50,7 @@ class Response:
     gains: CascadeGains
     dt: float
     meta: dict = field(default_factory=dict)
+    structure: Any = None
 
     @property
     def target(self) -> float:
@@ -69,8 +73,8 @@ class Response:
             stem: ``NAME`` / ``NAME.csv`` / ``NAME.json``; the folder must exist.
             **meta: Extra / overriding metadata fields (e.g. ``notes``, ``axis``).
 
-        Metadata: ``axis`` and ``gear_ratio`` (see :func:`_axis_of`), the controller, the
-        motor; the arm plant also writes its joint angles ``q1..q6``.
+        Metadata: ``axis`` and ``gear_ratio`` (see :func:`_axis_of`), the controller (with
+        ``controller.structure`` / ``u_max`` when a structure ran), the motor; the arm plant also writes its joint angles ``q1..q6``.
 
         Returns:
             The stem written.
@@ -94,6 +98,8 @@ class Response:
                "current": {"kp": g.current.kp, "ki": g.current.ki, "lambda": g.current.lam}}
         if math.isfinite(p.i_max):
             ctl["i_max"] = p.i_max
+        if self.structure is not None:
+            ctl.update(self.structure.as_meta())       # controller.structure / u_max as they ran
         info = {"joint_type": "revolute", "side": "motor", **_axis_of(p), "controller": ctl,
                 "source": f"servotwin simulate: plant {p.name}, {g.kind} gains {g.to_list()}"}
         if p.motor is not None:

@@ -11,6 +11,7 @@ sustained oscillation / limit cycle at a current or voltage limit. :class:`Respo
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -18,13 +19,14 @@ import numpy as np
 from twin.errors import ParameterError, UnstableError
 from twin.kernel import closed_loop_record
 from twin.params import CascadeGains
+from twin.structure import DriveStructure
 from twin.plants import Plant, get_plant
 from twin.response import SIGNALS, Response, check_stable
 from twin.units import rpm_to_rad_s
 
 
 def simulate(plant: Plant | str, gains: CascadeGains, *, step_rpm: float = 400.0,
-             duration: float = 0.5, dt: float = 1e-4, load=None) -> Response:
+             duration: float = 0.5, dt: float = 1e-4, load=None, structure: DriveStructure | None = None) -> Response:
     """Speed step response of the cascaded loop on ``plant``.
 
     Args:
@@ -34,6 +36,9 @@ def simulate(plant: Plant | str, gains: CascadeGains, *, step_rpm: float = 400.0
         duration: Simulated time [s]; samples t = 0, dt, ..., duration.
         dt: Loop period of both loops [s].
         load: Load torque [N m]: None, a constant, or an array of the samples' length.
+        structure: The drive's structure (:class:`twin.structure.DriveStructure`, checked
+            against ``dt``; its feed-forward uses the plant's Ke), or None: the textbook
+            cascade. A physical plant (speed in rad/s) is needed for a non-textbook one.
 
     Returns:
         The :class:`Response`.
@@ -68,7 +73,14 @@ def simulate(plant: Plant | str, gains: CascadeGains, *, step_rpm: float = 400.0
         tl = np.asarray(load, dtype=np.float64)
         if tl.shape != (n,):
             raise ParameterError(f"simulate load has shape {tl.shape}; need a constant or ({n},) samples")
-    out, i_ref = closed_loop_record(plant.coeffs(), gains.to_vector6(), ref, dt, load=tl)
+    sv = None
+    if structure is not None:
+        structure = dataclasses.replace(structure, dt=float(dt))       # checks speed_loop_dt, lowpass_hz
+        sv = structure.vector(dt, ke=plant.motor.Ke if plant.motor is not None else None)
+        if plant.speed_unit != "rad/s" and not structure.is_textbook:
+            raise ParameterError(f"simulate structure needs a plant with speed in rad/s; {plant.name!r} runs in "
+                                 f"{plant.speed_unit}")
+    out, i_ref = closed_loop_record(plant.coeffs(), gains.to_vector6(), ref, dt, load=tl, structure=sv)
     if out.diverged[0]:
         raise UnstableError(
             f"the {gains.kind} loop on plant {plant.name!r} diverged with gains {gains.to_list()} "
@@ -82,7 +94,8 @@ def simulate(plant: Plant | str, gains: CascadeGains, *, step_rpm: float = 400.0
                "u_q": out.u_q[0], "position": pos, "load_torque": tl}
     units = {"speed_ref": su, "speed": su, "i_q_ref": "A", "i_q": "A", "u_q": "V",
              "position": "rad", "load_torque": "A (equivalent)" if su == "rpm" else "N m"}
-    return check_stable(Response(t=t, signals=signals, units=units, plant=plant, gains=gains, dt=float(dt)))
+    return check_stable(Response(t=t, signals=signals, units=units, plant=plant, gains=gains, dt=float(dt),
+                                 structure=structure))
 
 
 __all__ = ["Response", "simulate", "check_stable", "SIGNALS"]

@@ -31,6 +31,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--band", type=float, default=0.02, help="settling band fraction (default 0.02)")
     parser.add_argument("--json", dest="json_out", default=None, help="write the metrics as JSON here")
     parser.add_argument("--log", dest="log_out", default=None, help="write the response as axis-log/1 (OUT.csv)")
+    parser.add_argument("--structure", default=None,
+                        help="the drive's structure: a JSON object as axis-log controller.structure (text or a "
+                             ".json file), e.g. '{\"bemf_feedforward\": true}' (default: the textbook cascade)")
+    parser.add_argument("--u-max", dest="u_max", type=float, default=None,
+                        help="inverter voltage limit on the applied voltage [V] (controller.u_max; default none)")
 
 
 def parse_gains(text: str, kind: str):
@@ -48,6 +53,33 @@ def parse_gains(text: str, kind: str):
     if any(not math.isfinite(v) for v in vals):
         raise ParameterError(f"--gains {text!r} holds a non-finite value; give finite numbers ({GAIN_ORDER[kind]})")
     return CascadeGains.from_list(vals, kind)
+
+
+def parse_structure(text: str | None, u_max: float | None, dt: float):
+    """``--structure`` (JSON text or a .json file) and ``--u-max`` [V] -> DriveStructure (None if neither).
+
+    Raises:
+        ParameterError: unreadable JSON, an unknown key or a value out of range (naming the key).
+    """
+    import json
+    from pathlib import Path
+
+    from twin.structure import DriveStructure
+
+    if text is None and u_max is None:
+        return None
+    block = {}
+    if text is not None:
+        src = Path(text).read_text(encoding="utf-8") if text.strip().endswith(".json") and Path(text).is_file() else text
+        try:
+            block = json.loads(src)
+        except json.JSONDecodeError as exc:
+            raise ParameterError(f"--structure is not valid JSON ({exc.msg}); give an object such as "
+                                 '\'{"bemf_feedforward": true}\' or a .json file') from None
+    ctl = {"structure": block} if text is not None else {}
+    if u_max is not None:
+        ctl["u_max"] = u_max
+    return DriveStructure.from_meta(ctl, dt)
 
 
 def _json_value(x: float):
@@ -74,13 +106,18 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 < args.band < 1.0:
         raise ParameterError(f"--band = {args.band!r} must be in (0, 1)")
     outputs = OutputPlan().file("--json", args.json_out).axis_log("--log", args.log_out).check()
+    structure = parse_structure(getattr(args, "structure", None), getattr(args, "u_max", None), args.dt)
     if hasattr(plant, "drive_dt"):                     # the MuJoCo arm plant (twin.arm.ArmPlant)
         from twin.arm import simulate_arm_step
+
+        if structure is not None:
+            raise ParameterError("--structure / --u-max: the arm plant runs its own drive; use another --plant")
 
         resp = simulate_arm_step(gains, step_rpm=args.step, duration=args.duration, plant=plant)
         args.dt = resp.dt
     else:
-        resp = simulate(plant, gains, step_rpm=args.step, duration=args.duration, dt=args.dt)
+        resp = simulate(plant, gains, step_rpm=args.step, duration=args.duration, dt=args.dt,
+                        structure=structure)
     m = resp.metrics(args.band)
     ints = resp.error_integrals()
     su = plant.speed_unit
@@ -114,4 +151,4 @@ def _write_outputs(stage, args, resp, m, ints, plant, gains, su) -> None:
         resp.to_axis_log(stage.path("--log"))
 
 
-__all__ = ["add_arguments", "run", "parse_gains"]
+__all__ = ["add_arguments", "run", "parse_gains", "parse_structure"]

@@ -81,6 +81,7 @@ from twin.effects import (EFFECT_SLOTS, CoulombFriction, Cogging, CurrentNoise, 
 from twin.errors import ParameterError
 from twin.kernel import fopi_step
 from twin.params import CascadeGains, MotorParams, check_range
+from twin.structure import DriveStructure
 from twin.units import rpm_to_rad_s
 
 DRIVE_DT = 1e-4          # drive (current + speed loop) period [s]
@@ -408,6 +409,7 @@ class Standin:
     def _meta(self) -> dict:
         m, g = self.motor, self.cfg.gains
         ctrl = _controller_meta(g, m.i_max)
+        ctrl.update(STANDIN_STRUCTURE.as_meta())   # the structure its drive runs (declared; textbook: no keys)
         return {"format": "axis-log/1", "joint_type": "revolute", "side": "motor", "axis": 4,
                 "gear_ratio": self.N,
                 "motor": {"kt": m.Kt, "ke": m.Ke, "pole_pairs": m.pole_pairs, "R_nominal": m.R,
@@ -646,6 +648,12 @@ class Standin:
             time.sleep(due - now)
             return 0.0
         return now - due
+
+
+STANDIN_STRUCTURE = DriveStructure()
+"""The declared structure of the stand-in's drive: the textbook cascade (its voltage circle
+clamps the current PI's output and u_q is logged after it, so no ``u_max`` is declared;
+its encoder, speed filter and delays are withheld effects, not declared structure)."""
 
 
 def _controller_meta(g: CascadeGains, i_max: float) -> dict:
