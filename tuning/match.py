@@ -75,7 +75,7 @@ from twin.kernel import closed_loop_batch, tracking_cost_batch
 from twin.metrics import rms
 from twin.params import CascadeGains, FOPIGains, MotorParams
 from twin.plants import Plant, get_plant
-from twin.structure import TEXTBOOK, DriveStructure
+from twin.structure import S_EST_COUNTS, TEXTBOOK, DriveStructure
 from tuning.inverse_model import fit_inverse
 from tuning.pso import pso
 from tuning.space import Param, ParamSpace
@@ -381,7 +381,8 @@ def _loop_reference(vel_ref: np.ndarray, stride: int) -> np.ndarray:
 
 
 def _structure_vector(meta: dict, dt: float, speed_scale: float, where: str) -> np.ndarray:
-    """The kernel structure vector of what the log declares (``controller.structure``, ``u_max``).
+    """The kernel structure vector of what the log declares (``controller.structure``, ``u_max``),
+    without the encoder's quantization (see the comment in the body).
 
     The feed-forward uses the log's ``motor.ke`` [V s/rad] (the drive's setting) when given,
     else the replayed plant's own ke.
@@ -392,6 +393,12 @@ def _structure_vector(meta: dict, dt: float, speed_scale: float, where: str) -> 
         raise LogFormatError(f"{where}: field {exc}") from None
     ke = (meta.get("motor") or {}).get("ke")
     sv = s.vector(dt, ke=None if ke is None else float(ke))
+    # The encoder's quantization is NOT replayed: its error is a function of the absolute
+    # position, and the twin's position leaves the drive's by more than a count within
+    # moments, so replayed quantization is an independent noise inside the twin's loop
+    # (measured on drivezoo: R -35 % / -70 %, L +46 % / +39 % with it; +2 % / -2 %,
+    # -10 % / +17 % without it). The estimator's dynamics (difference, low-pass, rate) stay.
+    sv[S_EST_COUNTS] = 0.0
     if speed_scale != 1.0 and not np.array_equal(sv, TEXTBOOK):
         raise ParameterError(f"{where}: a declared controller.structure needs a plant with speed in rad/s "
                              "(the paper plants run in rpm); match with the physical parameters")
