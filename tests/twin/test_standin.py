@@ -52,6 +52,8 @@ def test_publishes_at_the_set_rate_into_sqlite(store, tmp_path):
     stem = store.run_to_axis_log(stats.run_id, tmp_path / "physical")
     log = read_axis_log(f"{stem}.csv")
     assert log.meta["side"] == "motor" and log.meta["controller"]["speed"]["kp"] == INIT_GAINS.speed.kp
+    # the structure its drive runs is declared: the textbook one (no structure keys, no u_max)
+    assert "structure" not in log.meta["controller"] and "u_max" not in log.meta["controller"]
 
 
 def test_updates_apply_only_at_cycle_boundaries(store):
