@@ -417,12 +417,12 @@ def main(argv=None) -> dict:
     wall = time.perf_counter() - t0
     print(format_table(own, zoo, res["real"], match, a.vis_min))
     for line in (own or {}).get("refused_lines", []):
-        print("own refused:", line)
+        print("own refused:", line[:86])
     for o in res["zoo"]:
         if o["refused"]:
-            print(f"zoo refused: {o['name']} ({answers[o['name']]['effect']}): {o['refused']}")
+            print(f"zoo refused: {o['name']} ({answers[o['name']]['effect']}): {o['refused']}"[:99])
     print(f"\nown benchmark: seed {a.seed_own}, {a.per_effect} per label; drivezoo: seed {a.seed_zoo}, "
-          f"{a.per_label} per label; {a.jobs} jobs; {wall:.0f} s wall; load average "
+          f"{a.per_label} per label\n{a.jobs} jobs; {wall:.0f} s wall; load average "
           f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}")
     doc = {"args": vars(a), "wall_s": wall, "own": own, "own_logs": res["own"], "zoo": zoo,
            "zoo_logs": [{**o, "truth_effects": answers[o["name"]]["effects"],
