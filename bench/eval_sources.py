@@ -20,7 +20,10 @@ default method (``auto``) and ``--method inverse``.
 A log the diagnosis refuses (DataError, LogFormatError) is a row "refused" with its reason.
 
 Run: ``nice -n 10 python bench/eval_sources.py [--per-label 3] [--per-effect 2]
-[--seed-own 9201] [--seed-zoo 5101] [--jobs 2] [--json OUT] [--out DIR]``.
+[--seed-own 9201] [--seed-zoo 5101] [--jobs 2] [--json OUT] [--out DIR]``. The defaults
+(27 drivezoo logs, 18 own, 3 matched logs x 2 methods, EMPS, KUKA 1-3) took 364 s wall with
+``--jobs 2`` on 2 shared cores (load 4-5); each log depends only on (seed, label, index),
+so a smaller run's logs are a subset of a larger one's, with the same answers.
 """
 
 from __future__ import annotations
@@ -108,7 +111,7 @@ def real_diagnose(which: str) -> dict:
     """EMPS (``emps``: fit DATA_EMPS, validate on DATA_EMPS_PULSES) or KUKA axis k (``kuka1``..``kuka3``:
     trajectory A, the last 30 % held out), all candidates, seed 0."""
     from tuning.diagnose import diagnose
-    from twin.errors import DataError
+    from twin.errors import DataError, LogFormatError
     from twin.importers import emps_log, kuka_logs
 
     data = shared_data_path()
@@ -120,7 +123,7 @@ def real_diagnose(which: str) -> dict:
         else:
             log = kuka_logs(data / "kuka_kr300" / "recorded_FF_A_08ms.mat")[int(which[-1]) - 1]
             d = diagnose(log, None, rng=np.random.default_rng(0))
-    except (DataError, OSError) as exc:
+    except (DataError, LogFormatError, OSError) as exc:
         return {"source": which, "selected": None, "refused": str(exc)}
     first = {c.effect: c.strength for c in d.candidates}
     return {"source": which, "selected": list(d.selected), "refused": None, "final_reduction": d.final["reduction"],
