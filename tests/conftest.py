@@ -37,17 +37,32 @@ def _shared_data_candidates() -> list[Path]:
 SHARED_DATA = next((p for p in _shared_data_candidates() if p.is_dir()), _shared_data_candidates()[0])
 
 
-@pytest.fixture
-def shared_data() -> Path:
-    """Folder of the real measured data (EMPS, KUKA KR300). Missing: skipped outside CI
-    with one line saying where to put it, failed with CI=true (tests/system.py's rule)."""
-    if not SHARED_DATA.is_dir():
-        message = (f"real data folder {SHARED_DATA} not found: put the project's shared/ folder beside the "
-                   "checkout or set SERVOTWIN_SHARED_DATA to its data/ folder")
+# The independent drive simulator lives in the same shared/ folder (tools/drivezoo);
+# bench scripts read DRIVEZOO, so a test run finds the one beside the data.
+DRIVEZOO = Path(os.environ.setdefault("DRIVEZOO", str(SHARED_DATA.parent / "tools" / "drivezoo")))
+
+
+def _require_shared(path: Path, what: str, env: str) -> Path:
+    """``path``, or (missing) a skip outside CI / a failure with CI=true (tests/system.py's rule)."""
+    if not path.exists():
+        message = (f"{what} {path} not found: put the project's shared/ folder beside the checkout "
+                   f"or set {env}")
         if system.in_ci():
             pytest.fail(message)
         pytest.skip(message)
-    return SHARED_DATA
+    return path
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    """Folder of the real measured data (EMPS, KUKA KR300)."""
+    return _require_shared(SHARED_DATA, "real data folder", "SERVOTWIN_SHARED_DATA to its data/ folder")
+
+
+@pytest.fixture
+def drivezoo() -> Path:
+    """The independent drive simulator ``shared/tools/drivezoo`` (an executable script)."""
+    return _require_shared(DRIVEZOO, "drivezoo", "DRIVEZOO to the script")
 
 
 @pytest.fixture

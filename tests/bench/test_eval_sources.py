@@ -7,7 +7,6 @@ import json
 import pytest
 
 from bench.eval_sources import drivezoo_path, format_table, main, parse_args, score_match, score_own, score_zoo
-from tests import system
 
 ANSWERS = {
     "a": {"effects": ["coulomb_friction"], "visibility": {"coulomb_friction": 0.30}},
@@ -99,12 +98,8 @@ def test_bad_arguments_exit_2():
 
 
 @pytest.mark.slow
-def test_two_drivezoo_logs_end_to_end(tmp_path, capsys):
-    if not drivezoo_path().is_file():
-        message = f"drivezoo not found at {drivezoo_path()} (set DRIVEZOO)"
-        if system.in_ci():
-            pytest.fail(message)
-        pytest.skip(message)
+def test_two_drivezoo_logs_end_to_end(tmp_path, capsys, drivezoo):
+    assert drivezoo_path() == drivezoo  # the script runs the one the fixture found
     out = tmp_path / "eval.json"
     doc = main(["--per-label", "1", "--labels", "none,coulomb_friction", "--per-effect", "0", "--no-real",
                 "--quiet", "--json", str(out), "--out", str(tmp_path / "zoo")])
