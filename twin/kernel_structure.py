@@ -86,7 +86,7 @@ def _estimate(est, ss, q_enc, a_lp, dt, k):
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
-def _applied(u, nd, ubuf, k, u_inv):
+def applied_voltage(u, nd, ubuf, k, u_inv):
     """The voltage applied at sample k: u delayed by nd samples (ring buffer), clipped to +-u_inv."""
     u_app = u
     if nd > 0:
@@ -153,7 +153,7 @@ def row_structured(c, g, phi, gam, d_i, al_i, be_i, d_s, al_s, be_s, ref, load, 
         u = fopi_clamped(i_ref - i, kp_i, ki_i, u_lim, ilim, d_i, al_i, be_i, y_i, st_i)
         if ff_ke != 0.0:
             u += ff_ke * w_fb
-        u_app = _applied(u, nd, ubuf, k, u_inv)
+        u_app = applied_voltage(u, nd, ubuf, k, u_inv)
         if mode == 1 or mode == 3:
             wk = dt if k < T - 1 else 0.5 * dt
             cost += wk * (k * dt) * abs(e_s)
@@ -217,4 +217,4 @@ def row_structured(c, g, phi, gam, d_i, al_i, be_i, d_s, al_s, be_s, ref, load, 
     return cost, False
 
 
-__all__ = ["fopi_clamped", "row_structured", "N_STRUCT"]
+__all__ = ["fopi_clamped", "applied_voltage", "row_structured", "N_STRUCT"]

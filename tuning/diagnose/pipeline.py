@@ -13,7 +13,7 @@ from typing import Sequence
 import numpy as np
 
 from tuning.diagnose.candidates import friction_choice, try_effect
-from tuning.diagnose.command import command_loop, stable_views
+from tuning.diagnose.command import command_loop, declared, stable_views
 from tuning.diagnose.evaluator import Evaluator
 from tuning.diagnose.forms import make_context
 from tuning.diagnose.result import CandidateResult, GapDiagnosis
@@ -243,6 +243,8 @@ def diagnose(log: AxisLog, validate: AxisLog | None = None, *, rng: np.random.Ge
     check_suitable(log, "log")
     notes: list[str] = []
     parts = _split(log, validate, holdout, window_rule, notes)
+    if declared(parts.train).any:  # run in the replay and the voltage equation, never a candidate's gap
+        notes.append(declared(parts.train).note())
     dt_log = float(np.median(np.diff(parts.train.t)))
     ch = _channel(parts.train, parts.held, parts.warmups, notes)
     fc = _band(ch, band, dt_log, notes)

@@ -10,7 +10,7 @@ import numpy as np
 from scipy import optimize
 
 from tuning.diagnose.candidates.base import ChannelCandidate
-from tuning.diagnose.command import CommandLoop
+from tuning.diagnose.command import CommandLoop, declared
 from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
@@ -62,6 +62,9 @@ def command_delay_form(ev: Evaluator, d: float, scanned: int, loop: CommandLoop 
 class VoltageDelay:
     """Delay evidence from the voltage equation u_q(t - d) = R i_q + L di_q/dt + Ke w (step 3).
 
+    A declared voltage delay (``controller.structure.voltage_delay_s``) and inverter limit
+    (``controller.u_max``) are part of the baseline: d is the EXTRA delay beyond them.
+
     A command delay d_c (and a measurement delay d_m of i_q and w) shifts the logged u_q
     against the measured current by d = d_c + d_m; fitted WITHOUT d, R and L absorb part
     of it, and the replayed current loop then mimics the lag in the effort channel (which
@@ -95,10 +98,16 @@ def has_voltage_equation(log: AxisLog) -> bool:
 
 
 def voltage_equation(log: AxisLog, d: float, band: float = VOLTAGE_BAND):
-    """Filtered voltage equation of a full-rate log with u_q applied ``d`` [s] late: (A, target, n_eff)."""
+    """Filtered voltage equation of a full-rate log with u_q applied as the log declares (its
+    voltage delay, inverter limit: :func:`~tuning.diagnose.command.declared`) and ``d`` [s]
+    later (an extra delay): (A, target, n_eff)."""
     dt = float(np.median(np.diff(log.t)))
-    if d > 0:
-        log = with_channel(log, "u_q", delay_signal(filled(log.columns["u_q"]), [d], dt)[0])
+    dc = declared(log)
+    if d > 0 or dc.any:
+        u = dc.applied(filled(log.columns["u_q"]))
+        if d > 0:
+            u = delay_signal(u, [d], dt)[0]
+        log = with_channel(log, "u_q", u)
     s = filtered_motion(log, band / dt)
     if s.u_q is None:
         return None
@@ -169,6 +178,8 @@ def try_voltage_delay(ctx, ev, selected, current: Scored, rule: SignificanceRule
     params = {"delay": vd.delay, "R": vd.R, "L": vd.L, "voltage_rms_before": vd.rms_before,
               "voltage_rms_after": vd.rms_after,
               "effort_reduction": 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else 0.0}
+    if declared(ev.raw_train).delay_s > 0:  # the baseline's delay; "delay" is the extra beyond it
+        params["declared_delay"] = declared(ev.raw_train).delay_s
     reasons = []
     need = max(rule.min_reduction, rule.min_reduction_voltage_delay)
     if red < need:

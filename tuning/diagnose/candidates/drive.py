@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 from tuning.diagnose.candidates.delay import fit_voltage_delay, has_voltage_equation
+from tuning.diagnose.command import declared
 from tuning.diagnose.evaluator import Evaluator, Scored
 from tuning.diagnose.forms import Context
 from tuning.diagnose.rules import MIN_DELAY_SAMPLES, SignificanceRule, drive_delay_max, split_frequency
@@ -69,6 +70,10 @@ def evidence_inputs(ctx, ev, current: Scored, rule: SignificanceRule) -> dict:
             R, L, d = vd.R, vd.L, vd.delay
         b = max(float(current.fit.params.get("B", 0.0)) / ctx.J, 0.0)
         cols = [{c: filled(lg.columns[c]) for c in ("pos", "i_q", "u_q")} for lg in (ev.raw_train, ev.raw_held)]
+        dc = declared(ev.raw_train)
+        if dc.any:  # the applied voltage: the declared delay and inverter limit first (part of the twin)
+            for c in cols:
+                c["u_q"] = dc.applied(c["u_q"])
         if d > 0:
             for c in cols:
                 c["u_q"] = delay_signal(c["u_q"], [d], ctx.dt_log)[0]

@@ -56,12 +56,16 @@ def voltage_saturation_scan(ev: Evaluator, selected: list[Form]) -> tuple[Form, 
     headroom u_max - Ke w - R i, a few % of u_max (a grid point 1.4 % below the true limit
     left a 25 V limit at 64 rad/s, 89 % of the held-out part at the limit, with no headroom:
     held-out -115 %, a seed-83 benchmark log). Bonferroni factor: the grid's size.
+    A declared ``controller.u_max`` is part of the replay (the inverter limit): the grid
+    lies below it (the top is min(peak, declared limit)).
     """
     u_peak = float(np.max(np.abs(ev.loop.replay(ev.raw_train, warmup=ev.warmups.get("train"))[1])))
-    grid = u_peak * np.array(VOLTAGE_LIMIT_FRACTIONS)
+    u_decl = ev.loop.declared.u_inv  # a declared inverter limit is in the baseline: look only below it
+    u_top = min(u_peak, u_decl)
+    grid = u_top * np.array(VOLTAGE_LIMIT_FRACTIONS)
     if ev.raw_train.has("u_q"):
         u_log = float(np.nanmax(np.abs(ev.raw_train.columns["u_q"])))
-        if VOLTAGE_LIMIT_LOGGED * u_peak < u_log < u_peak:
+        if VOLTAGE_LIMIT_LOGGED * u_top < u_log < u_top:
             grid = np.append(grid, u_log)
     grid = np.unique(grid)
     n = grid.size
