@@ -23,7 +23,6 @@ from twin.plants import get_plant
 from twin.simulate import simulate
 from twin.structure import DriveStructure
 
-DRIVEZOO = Path(__file__).resolve().parents[4] / "shared" / "tools" / "drivezoo"
 GAINS = [10.0, 2000.0, 0.05, 1.0]  # the er20c-axis4 gains of tests/tuning/test_match_structure.py
 
 
@@ -105,11 +104,10 @@ def test_declared_delay_and_limit_are_not_reported_undeclared_are(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not DRIVEZOO.exists(), reason="drivezoo not available")
-def test_drivezoo_effect_free_logs_with_declared_structure_no_false_alarm(tmp_path):
+def test_drivezoo_effect_free_logs_with_declared_structure_no_false_alarm(tmp_path, drivezoo):
     """drivezoo (seed 4242, label none, 3 s): logs declaring a voltage delay or u_max: no delay, no saturation."""
     out = tmp_path / "zoo"
-    subprocess.run([str(DRIVEZOO), str(out), "--seed", "4242", "--per-label", "6", "--labels", "none",
+    subprocess.run([str(drivezoo), str(out), "--seed", "4242", "--per-label", "6", "--labels", "none",
                     "--duration", "3", "--drop-share", "0"], check=True, capture_output=True)
     answers = json.loads((out / "answers.json").read_text())  # scoring only: which logs declare what
     names = [n for n, a in answers.items() if isinstance(a, dict) and a.get("effect") == "none"
