@@ -71,6 +71,23 @@ def generate_zoo(out: Path, seed: int, per_label: int, labels: tuple[str, ...] =
     return json.loads((out / "answers.json").read_text())
 
 
+def zoo_answers(zoo_dir: Path, args) -> dict:
+    """Generate the run's drivezoo logs: ``--per-label`` of each effect label and ``--none-per-label``
+    effect-free ones (in a subfolder when the counts differ; each answer then names its folder
+    as ``_dir``). Returns name -> answer."""
+    effects = tuple(x for x in args.labels if x != "none")
+    with_none = "none" in args.labels
+    if not with_none or args.none_per_label == args.per_label:
+        return generate_zoo(zoo_dir, args.seed_zoo, args.per_label, args.labels) if args.per_label > 0 else {}
+    answers = generate_zoo(zoo_dir, args.seed_zoo, args.per_label, effects) if effects and args.per_label else {}
+    if args.none_per_label > 0:
+        none_dir = zoo_dir / "none"
+        none_dir.mkdir(exist_ok=True)
+        answers.update({n: {**a, "_dir": str(none_dir)}
+                        for n, a in generate_zoo(none_dir, args.seed_zoo, args.none_per_label, ("none",)).items()})
+    return answers
+
+
 # ----------------------------------------------------------------------------- workers
 
 
@@ -360,10 +377,11 @@ def build_tasks(args, zoo_dir: Path | None, answers: dict) -> list[tuple]:
     """Every (kind, args) job of a run: zoo logs first (the longest), then own, matching, real."""
     tasks: list[tuple] = []
     if answers:
-        tasks += [("zoo", (str(zoo_dir / f"{n}.csv"),)) for n in answers]
+        where = {n: Path(a.get("_dir", zoo_dir)) for n, a in answers.items()}
+        tasks += [("zoo", (str(where[n] / f"{n}.csv"),)) for n in answers]
         for n, a in answers.items():
             if not a["effects"] and not {"u_q", "i_q"} & set(a.get("dropped_columns") or []):
-                tasks += [("match", (str(zoo_dir / f"{n}.csv"), m)) for m in MATCH_METHODS]
+                tasks += [("match", (str(where[n] / f"{n}.csv"), m)) for m in MATCH_METHODS]
     if args.per_effect > 0:
         tasks += [("own", ((args.seed_own, lab, i),)) for lab in LABELS for i in range(args.per_effect)]
     if not args.no_real:
@@ -375,6 +393,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     """Command-line options (checked before anything is generated)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--per-label", type=int, default=3, help="drivezoo logs per label (default 3; 0: none)")
+    ap.add_argument("--none-per-label", type=int, default=None,
+                    help="drivezoo effect-free logs (default: --per-label); the issue asks for >= 40")
     ap.add_argument("--per-effect", type=int, default=2, help="own-benchmark logs per label (default 2; 0: none)")
     ap.add_argument("--seed-own", type=int, default=9201, help="own benchmark seed (default 9201)")
     ap.add_argument("--seed-zoo", type=int, default=5101, help="drivezoo seed (default 5101)")
@@ -387,7 +407,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--no-real", action="store_true", help="skip EMPS and KUKA")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     a = ap.parse_args(argv)
-    if a.jobs < 1 or a.per_label < 0 or a.per_effect < 0 or not 0.0 <= a.vis_min < 1.0:
+    if a.none_per_label is None:
+        a.none_per_label = a.per_label
+    if a.jobs < 1 or a.per_label < 0 or a.none_per_label < 0 or a.per_effect < 0 or not 0.0 <= a.vis_min < 1.0:
         ap.error("--jobs must be >= 1, --per-label and --per-effect >= 0, --vis-min within [0, 1)")
     a.labels = tuple(x.strip() for x in a.labels.split(",") if x.strip())
     if any(x not in LABELS for x in a.labels):
@@ -409,7 +431,7 @@ def main(argv=None) -> dict:
         tmp = tempfile.TemporaryDirectory(prefix="eval-sources-")
         zoo_dir = Path(tmp.name)
     try:
-        answers = generate_zoo(zoo_dir, a.seed_zoo, a.per_label, a.labels) if a.per_label > 0 else {}
+        answers = zoo_answers(zoo_dir, a)
         res = run_tasks(build_tasks(a, zoo_dir, answers), a.jobs, a.quiet)
     finally:
         if tmp is not None:
@@ -424,8 +446,12 @@ def main(argv=None) -> dict:
     for o in res["zoo"]:
         if o["refused"]:
             print(f"zoo refused: {o['name']} ({answers[o['name']]['effect']}): {o['refused']}"[:99])
+    zoo_walls = sorted(o["wall_s"] for o in res["zoo"])
+    if zoo_walls:
+        print(f"drivezoo diagnosis wall per log: median {zoo_walls[len(zoo_walls) // 2]:.1f} s, "
+              f"max {zoo_walls[-1]:.1f} s ({len(zoo_walls)} logs)")
     print(f"\nown benchmark: seed {a.seed_own}, {a.per_effect} per label; drivezoo: seed {a.seed_zoo}, "
-          f"{a.per_label} per label\n{a.jobs} jobs; {wall:.0f} s wall; load average "
+          f"{a.per_label} per label ({a.none_per_label} effect-free)\n{a.jobs} jobs; {wall:.0f} s wall; load average "
           f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}")
     doc = {"args": vars(a), "wall_s": wall, "own": own, "own_logs": res["own"], "zoo": zoo,
            "zoo_logs": [{**o, "truth_effects": answers[o["name"]]["effects"],
