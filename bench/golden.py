@@ -12,6 +12,11 @@ Numbers must be identical, or within ``RTOL`` = 1e-12 relative where an order of
 floating-point operations had to change; keys that are not answers (wall time, paths,
 code version) are skipped (:data:`VOLATILE`).
 
+The answers are those of ONE machine kind: another CPU (its BLAS kernels and vector width)
+moves the match and diagnose figures by ~1e-9 relative (seen 2026-12-22 on an AMD EPYC
+against files recorded on the previous machine; simulate and tune stayed identical). Before
+checking a change on a new machine, record on the unchanged main there first.
+
 Run: ``PYTHONPATH=. python bench/golden.py record|check [--only NAME]``.
 """
 
