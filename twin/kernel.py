@@ -63,25 +63,20 @@ from numba import njit, prange
 
 from twin.errors import ParameterError
 from twin.fractional import integrator_coefficients
-from twin.kernel_structure import row_structured
+from twin.kernel_metrics import FASTMATH, N_STEP_STATS, account, diverged_fill, finish, step_state
+from twin.kernel_structure import I_BOUND_FACTOR, I_BOUND_UNLIMITED, row_structured
 from twin.structure import (N_STRUCT, S_DELAY, S_EST_COUNTS, S_EST_LOWPASS, S_EST_METHOD, S_FF_KE,
                             S_I_INT_LIMIT, S_SPEED_DIV, S_U_MAX, TEXTBOOK)
 
 N_COEFFS = 8
 N_GAINS = 6
-I_BOUND_FACTOR = 1e3
-I_BOUND_UNLIMITED = 1e9
 SPEED_BOUND_FACTOR = 1e3
 
-FASTMATH = {"reassoc", "contract"}
-"""LLVM may reorder sums and fuse multiply-adds (results move by ~1e-14 relative); NaN/inf
-semantics are kept, so the divergence test still sees non-finite values."""
 
 _MODE_RECORD, _MODE_ITAE, _MODE_TRACK, _MODE_STEP = 0, 1, 2, 3
 CHANNELS = ("speed", "i_q", "u_q")
 TAIL_FRACTION = 0.2
 """Default tail of :func:`step_cost_batch`: the last 20 % of the samples."""
-_N_STEP_STATS = 5   # peak, peak_time, tail_err, settle_time, rise_time
 
 
 class BatchOutput(NamedTuple):
@@ -226,22 +221,7 @@ def _row(c, g, phi, gam, d_i, al_i, be_i, d_s, al_s, be_s, ref, load, dt, stride
     p00, p01, p10, p11 = phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1]
     g00, g01, g10, g11 = gam[0, 0], gam[0, 1], gam[1, 0], gam[1, 1]
     n_rows = (T + stride - 1) // stride
-    h = stride * dt
-    w_sp, w_cur, w_volt = wts[0], wts[1], wts[2]
-    # step metrics (mode 3), in the direction of the step: z = sgn w against r = |target|
-    sgn = 1.0 if step[0] >= 0.0 else -1.0
-    r_abs = abs(step[0])
-    band_abs = step[1] * r_abs
-    tail_start = int(step[2])
-    z_max = -math.inf
-    k_peak = 0
-    z_prev = 0.0
-    t10 = -1.0
-    t90 = -1.0
-    k_out = -1          # last sample outside the band
-    d_out = 0.0         # its distance outside the band
-    settle = 0.0
-    tail = 0.0
+    m = step_state()
     i = 0.0
     w = 0.0
     cost = 0.0
@@ -250,64 +230,18 @@ def _row(c, g, phi, gam, d_i, al_i, be_i, d_s, al_s, be_s, ref, load, dt, stride
         e_s = ref[k] - w
         i_ref = _fopi(e_s, kp_s, ki_s, i_lim, d_s, al_s, be_s, y_s, st_s)
         u = _fopi(i_ref - i, kp_i, ki_i, u_lim, d_i, al_i, be_i, y_i, st_i)
-        if mode == 1 or mode == 3:
-            wk = dt if k < T - 1 else 0.5 * dt
-            cost += wk * (k * dt) * abs(e_s)
-            if mode == 3:
-                z = sgn * w
-                if z > z_max:
-                    z_max = z
-                    k_peak = k
-                if t10 < 0.0 and z >= 0.1 * r_abs:
-                    t10 = 0.0 if k == 0 else ((k - 1) + (0.1 * r_abs - z_prev) / (z - z_prev)) * dt
-                if t90 < 0.0 and z >= 0.9 * r_abs:
-                    t90 = 0.0 if k == 0 else ((k - 1) + (0.9 * r_abs - z_prev) / (z - z_prev)) * dt
-                dev = abs(z - r_abs) - band_abs
-                if dev > 0.0:
-                    k_out = k
-                    d_out = dev
-                elif k_out == k - 1 and k > 0:
-                    settle = ((k - 1) + d_out / (d_out - dev)) * dt
-                if k >= tail_start:
-                    tail = max(tail, abs(z - r_abs))
-                z_prev = z
-        elif k % stride == 0:
-            if mode == 0:
-                out_w[r] = w
-                out_i[r] = i
-                out_u[r] = u
-                out_ir[r] = i_ref
-            else:
-                dw = target[0, r] - w
-                di = target[1, r] - i
-                du = target[2, r] - u
-                wk = h if (r > 0 and r < n_rows - 1) else 0.5 * h
-                cost += wk * (w_sp * dw * dw + w_cur * di * di + w_volt * du * du)
-            r += 1
+        inc, r = account(mode, k, T, dt, stride, e_s, w, i, u, i_ref, r, n_rows, target, wts, step, m,
+                         out_w, out_i, out_u, out_ir)
+        cost += inc
         tk = load[k]
         i_new = p00 * i + p01 * w + g00 * u + g01 * tk
         w_new = p10 * i + p11 * w + g10 * u + g11 * tk
         if not (abs(w_new) <= w_bound and abs(i_new) <= i_bound):
-            if mode == 0:
-                for q in range(r, n_rows):
-                    out_w[q] = out_w[r - 1] if r > 0 else 0.0
-                    out_i[q] = out_i[r - 1] if r > 0 else 0.0
-                    out_u[q] = out_u[r - 1] if r > 0 else 0.0
-                    out_ir[q] = out_ir[r - 1] if r > 0 else 0.0
-            elif mode == 3:
-                for q in range(_N_STEP_STATS):
-                    stats[q] = math.inf
+            diverged_fill(mode, r, n_rows, out_w, out_i, out_u, out_ir, stats)
             return math.inf, True
         i = i_new
         w = w_new
-    if n_rows == 1 and mode == 2:
-        cost = 0.0
-    if mode == 3:
-        stats[0] = z_max / r_abs
-        stats[1] = k_peak * dt
-        stats[2] = tail / r_abs
-        stats[3] = math.inf if k_out == T - 1 else settle
-        stats[4] = math.inf if t90 < 0.0 else max(0.0, t90 - t10)
+    cost = finish(mode, T, n_rows, cost, m, step, dt, stats)
     return cost, False
 
 
@@ -440,7 +374,7 @@ def _run(coeffs, gains, ref, dt, load, stride, mode, target=None, wts=None, step
         out = [np.zeros((n, tr)) for _ in range(4)]
     else:
         out = [np.zeros((1, 1)) for _ in range(4)]
-    stats = np.zeros((n if mode == _MODE_STEP else 1, _N_STEP_STATS))
+    stats = np.zeros((n if mode == _MODE_STEP else 1, N_STEP_STATS))
     tgt = np.zeros((3, 1)) if target is None else target
     w3 = np.zeros(3) if wts is None else wts
     st = np.zeros(3) if step is None else step

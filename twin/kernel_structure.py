@@ -16,10 +16,10 @@ from numba import njit
 
 from twin.structure import N_STRUCT
 
-FASTMATH = {"reassoc", "contract"}
-I_BOUND_FACTOR = 1e3
-I_BOUND_UNLIMITED = 1e9
-_N_STEP_STATS = 5
+from twin.kernel_metrics import FASTMATH, account, diverged_fill, finish, step_state
+
+I_BOUND_FACTOR = 1e3     # as twin.kernel (a row diverges beyond 1e3 i_max ...)
+I_BOUND_UNLIMITED = 1e9  # ... or 1e9 A without a current limit
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
@@ -125,22 +125,7 @@ def row_structured(c, g, phi, gam, d_i, al_i, be_i, d_s, al_s, be_s, ref, load, 
     p00, p01, p10, p11 = phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1]
     g00, g01, g10, g11 = gam[0, 0], gam[0, 1], gam[1, 0], gam[1, 1]
     n_rows = (T + stride - 1) // stride
-    h = stride * dt
-    w_sp, w_cur, w_volt = wts[0], wts[1], wts[2]
-    # step metrics (mode 3), in the direction of the step: z = sgn w against r = |target|
-    sgn = 1.0 if step[0] >= 0.0 else -1.0
-    r_abs = abs(step[0])
-    band_abs = step[1] * r_abs
-    tail_start = int(step[2])
-    z_max = -math.inf
-    k_peak = 0
-    z_prev = 0.0
-    t10 = -1.0
-    t90 = -1.0
-    k_out = -1          # last sample outside the band
-    d_out = 0.0         # its distance outside the band
-    settle = 0.0
-    tail = 0.0
+    m = step_state()
     i = 0.0
     w = 0.0
     cost = 0.0
@@ -154,66 +139,20 @@ def row_structured(c, g, phi, gam, d_i, al_i, be_i, d_s, al_s, be_s, ref, load, 
         if ff_ke != 0.0:
             u += ff_ke * w_fb
         u_app = applied_voltage(u, nd, ubuf, k, u_inv)
-        if mode == 1 or mode == 3:
-            wk = dt if k < T - 1 else 0.5 * dt
-            cost += wk * (k * dt) * abs(e_s)
-            if mode == 3:
-                z = sgn * w
-                if z > z_max:
-                    z_max = z
-                    k_peak = k
-                if t10 < 0.0 and z >= 0.1 * r_abs:
-                    t10 = 0.0 if k == 0 else ((k - 1) + (0.1 * r_abs - z_prev) / (z - z_prev)) * dt
-                if t90 < 0.0 and z >= 0.9 * r_abs:
-                    t90 = 0.0 if k == 0 else ((k - 1) + (0.9 * r_abs - z_prev) / (z - z_prev)) * dt
-                dev = abs(z - r_abs) - band_abs
-                if dev > 0.0:
-                    k_out = k
-                    d_out = dev
-                elif k_out == k - 1 and k > 0:
-                    settle = ((k - 1) + d_out / (d_out - dev)) * dt
-                if k >= tail_start:
-                    tail = max(tail, abs(z - r_abs))
-                z_prev = z
-        elif k % stride == 0:
-            if mode == 0:
-                out_w[r] = w
-                out_i[r] = i
-                out_u[r] = u
-                out_ir[r] = i_ref
-            else:
-                dw = target[0, r] - w
-                di = target[1, r] - i
-                du = target[2, r] - u
-                wk = h if (r > 0 and r < n_rows - 1) else 0.5 * h
-                cost += wk * (w_sp * dw * dw + w_cur * di * di + w_volt * du * du)
-            r += 1
+        inc, r = account(mode, k, T, dt, stride, e_s, w, i, u, i_ref, r, n_rows, target, wts, step, m,
+                         out_w, out_i, out_u, out_ir)
+        cost += inc
         tk = load[k]
         i_new = p00 * i + p01 * w + g00 * u_app + g01 * tk
         w_new = p10 * i + p11 * w + g10 * u_app + g11 * tk
         if est != 0:
             ss[0] += 0.5 * dt * (w + w_new)
         if not (abs(w_new) <= w_bound and abs(i_new) <= i_bound):
-            if mode == 0:
-                for q in range(r, n_rows):
-                    out_w[q] = out_w[r - 1] if r > 0 else 0.0
-                    out_i[q] = out_i[r - 1] if r > 0 else 0.0
-                    out_u[q] = out_u[r - 1] if r > 0 else 0.0
-                    out_ir[q] = out_ir[r - 1] if r > 0 else 0.0
-            elif mode == 3:
-                for q in range(_N_STEP_STATS):
-                    stats[q] = math.inf
+            diverged_fill(mode, r, n_rows, out_w, out_i, out_u, out_ir, stats)
             return math.inf, True
         i = i_new
         w = w_new
-    if n_rows == 1 and mode == 2:
-        cost = 0.0
-    if mode == 3:
-        stats[0] = z_max / r_abs
-        stats[1] = k_peak * dt
-        stats[2] = tail / r_abs
-        stats[3] = math.inf if k_out == T - 1 else settle
-        stats[4] = math.inf if t90 < 0.0 else max(0.0, t90 - t10)
+    cost = finish(mode, T, n_rows, cost, m, step, dt, stats)
     return cost, False
 
 
