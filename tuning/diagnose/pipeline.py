@@ -18,7 +18,7 @@ from tuning.diagnose.evaluator import Evaluator
 from tuning.diagnose.forms import make_context
 from tuning.diagnose.result import CandidateResult, GapDiagnosis
 from tuning.diagnose.rules import (BAND_RANGE, CURRENT_LOOP_BAND, DEFAULT_BAND, DEFAULT_HOLDOUT, HOLDOUT_RANGE,
-                                   HOPELESS_P, MIN_BAND, SignificanceRule)
+                                   MIN_BAND, SignificanceRule)
 from tuning.diagnose.signals import band_for_parts, decimate_log
 from tuning.diagnose.split import check_suitable, time_split
 from tuning.diagnose.stationarity import check_stationarity
@@ -165,8 +165,9 @@ def _select(ctx, ev: Evaluator, base, candidates: Sequence[str], rule: Significa
     remaining = list(candidates)
     while remaining and len(selected) < max_effects:
         tried = []
+        round_rule = rule.for_round(len(remaining))  # Bonferroni by the candidates of this round
         for effect in remaining:
-            res, sc, form = try_effect(effect, ctx, ev, selected, current, rule, notes)
+            res, sc, form = try_effect(effect, ctx, ev, selected, current, round_rule, notes)
             tried.append((res, sc, form))
         # by the judged held-out reduction (a delay's is that of the voltage equation, flexibility's
         # that of its evidence band: ``strength``; their ``reduction`` is the channel's, per the spec)
@@ -191,10 +192,9 @@ def _select(ctx, ev: Evaluator, base, candidates: Sequence[str], rule: Significa
         current = sc
         remaining.remove(res.effect)
         # not retried on top of it: effects that do not apply to this log, and effects that
-        # neither fit the training data (p >= HOPELESS_P) nor reduce the held-out gap
+        # did not reduce the held-out gap at all (on their channel)
         for r, _, _ in tried:
-            hopeless = r.rms_after is None or ((r.p_value is None or r.p_value >= HOPELESS_P)
-                                               and (r.strength or 0.0) <= 0.0)
+            hopeless = r.rms_after is None or (r.strength or 0.0) <= 0.0
             if hopeless and r.effect in remaining:
                 remaining.remove(r.effect)
     return _Selection(current, selected, sel_names, rounds, first_round)
@@ -297,9 +297,8 @@ def _how_far(log: AxisLog, parts: _Parts, ch: _Channel, ctx, ev: Evaluator, base
         by_position=gap_by_position(s_held.pos, r0), by_frequency=gap_by_frequency(r0, ctx.dt),
         by_frequency_after=gap_by_frequency(r1, ctx.dt), rounds=sel.rounds,
         matched={"baseline": matched_base, "final": matched, "cutoff_hz": ctx.fc, "fits": ev.fits,
-                 "rule": {"min_reduction": rule.min_reduction, "min_reduction_dynamic": rule.min_reduction_dynamic,
-                          "min_reduction_flex": rule.min_reduction_flex,
-                          "min_reduction_voltage_delay": rule.min_reduction_voltage_delay,
-                          "alpha": rule.alpha, "require_ci": rule.require_ci}},
+                 "rule": {"test": "held-out loss differential, batch means (Diebold-Mariano)",
+                          "level": rule.level, "bonferroni": "candidates per round",
+                          "min_reduction": rule.min_reduction, "require_ci": rule.require_ci}},
         notes=notes, stationarity=stationarity, t=s_held.t, pos=s_held.pos, residual_before=r0, residual_after=r1,
         regimes=split, dt=ctx.dt, window=None if windows is None else windows.as_dict())

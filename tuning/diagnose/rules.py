@@ -9,79 +9,172 @@ these values)."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import numpy as np
 from scipy import stats
 
+from twin.errors import ParameterError
 from twin.params import check_range
 
 
 @dataclass(frozen=True)
 class SignificanceRule:
-    """When an added effect counts (module docstring, step 4).
+    """When an added effect counts (module docstring, step 4): ONE rule for every effect and
+    every evidence channel.
+
+    On the channel the effect is judged on (the effort channel; a delay: the voltage
+    equation; flexibility and backlash with ``u_q``: the forward evidence band), the
+    held-out residuals of the current model (r0) and of the model with the effect (r1),
+    both fitted on training only, give the loss differential d_t = r0_t^2 - r1_t^2. The
+    effect counts when ALL hold:
+
+    (a) predictive test (:func:`held_out_test`): mean(d) > 0 with a one-sided p below
+        ``level / tests`` (Bonferroni by the candidates judged in the round). Every grid
+        an effect scans (delays, play widths, load frequencies, orders, limits) is chosen
+        on TRAINING only, so the held-out part is a clean test of the chosen form and no
+        grid factor enters;
+    (b) practical relevance: it removes at least ``min_reduction`` of the held-out rms on
+        that channel (the same number for every effect: a drive built differently from the
+        twin is no noise, and a test alone flags its misfit on long logs);
+    (c) physical: the amplitude's 95 % interval excludes 0 (``require_ci``), no negative
+        torque, parameters off their search bounds (each candidate's own checks).
 
     Args:
-        min_reduction: Least fraction of the current held-out gap (rms) it must remove [-].
-        alpha: F-test level on the training data [-] (before the Bonferroni factor).
+        level: False-alarm level of one round on an effect-free log whose twin is right
+            (residuals: any stationary noise) [-]: each test runs at level / tests.
+        min_reduction: Least fraction of the held-out rms the effect must remove [-]
+            (docs/diagnosis.md step 6: measured on effect-free logs of both generators).
         require_ci: Require the amplitude's 95 % interval to exclude 0.
-        min_reduction_dynamic: Least held-out reduction of the PSO-fitted two-mass forms
-            (backlash, flexibility) [-]: a searched load resonance has more freedom than
-            its three parameters (the F-test undercounts it); on effect-free benchmark logs
-            it removed up to 15 % of the gap (seeds 5, 47), real compliances 16-66 %.
-            Backlash's play form keeps it: <= 11 % on effect-free logs, up to 19 % on
-            other effects' logs (docs/diagnosis.md).
-        min_reduction_flex: Least held-out reduction of the flexibility evidence (the
-            two-mass plant's output error within an octave of its load frequency on its
-            band, ``tuning.diagnose.evidence.flexibility``) [-]: on 116 benchmark logs of the other labels
-            (seeds 2001-2006) whose fit passes the physical checks it removed at most 3.6 %
-            (effect-free: <= 1 %); true compliances 2-90 % (25 logs, 23 above 7.5 %;
-            docs/diagnosis.md).
-        min_reduction_voltage_delay: Least reduction of the held-out voltage-equation
-            residual by a delay [-]: on 63 development logs without a delay the best shift
-            removed <= 7 %, on benchmark backlash / flexibility logs 8.5 % and 10 % (impacts
-            and resonances against the hold / spline model of di/dt); real delays 58-98 %.
+        tests: Candidates judged in this round (the Bonferroni factor; set by forward
+            selection, :meth:`for_round`).
     """
 
+    level: float = 0.01
     min_reduction: float = 0.05
-    alpha: float = 1e-3
     require_ci: bool = True
-    min_reduction_dynamic: float = 0.2
-    min_reduction_flex: float = 0.075
-    min_reduction_voltage_delay: float = 0.2
+    tests: int = 1
 
     def __post_init__(self) -> None:
         o = type(self).__name__
         object.__setattr__(self, "min_reduction", check_range(o, "min_reduction", self.min_reduction, 0.0, 1.0))
-        object.__setattr__(self, "min_reduction_dynamic",
-                           check_range(o, "min_reduction_dynamic", self.min_reduction_dynamic, 0.0, 1.0))
-        object.__setattr__(self, "min_reduction_flex",
-                           check_range(o, "min_reduction_flex", self.min_reduction_flex, 0.0, 1.0))
-        object.__setattr__(self, "alpha", check_range(o, "alpha", self.alpha, 0.0, 1.0, lo_open=True))
-        object.__setattr__(self, "min_reduction_voltage_delay",
-                           check_range(o, "min_reduction_voltage_delay", self.min_reduction_voltage_delay, 0.0, 1.0))
+        object.__setattr__(self, "level", check_range(o, "level", self.level, 0.0, 1.0, lo_open=True))
+        if int(self.tests) < 1:
+            raise ParameterError(f"{o}: tests = {self.tests} must be at least 1")
+
+    @property
+    def alpha(self) -> float:
+        """Level of one test: ``level / tests`` [-]."""
+        return self.level / self.tests
+
+    def for_round(self, tests: int) -> "SignificanceRule":
+        """The rule for a round of ``tests`` candidates."""
+        return replace(self, tests=max(1, int(tests)))
+
+    def judge(self, r0: np.ndarray, r1: np.ndarray, where: str = "") -> "Verdict":
+        """(a) and (b) on one channel's held-out residuals without / with the effect."""
+        r0, r1 = np.asarray(r0, dtype=float), np.asarray(r1, dtype=float)
+        rms0, rms1 = float(np.sqrt(np.mean(r0 ** 2))), float(np.sqrt(np.mean(r1 ** 2)))
+        red = 1.0 - rms1 / rms0 if rms0 > 0 else 0.0
+        p = held_out_test(r0, r1)
+        suffix = f" ({where})" if where else ""
+        reasons = []
+        if red < self.min_reduction:
+            reasons.append(f"held-out reduction {red:.1%} < {self.min_reduction:.0%}{suffix}")
+        if p >= self.alpha:
+            reasons.append(f"held-out test p = {p:.2g} >= {self.alpha:.2g}{suffix}")
+        return Verdict(red, p, tuple(reasons))
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The rule's (a) and (b) on one channel: held-out reduction [-], one-sided p [-] (not
+    corrected: the rule compares it with ``alpha``), and why it does not count (empty: it does)."""
+
+    reduction: float
+    p: float
+    reasons: tuple
+
+    @property
+    def ok(self) -> bool:
+        """(a) and (b) hold."""
+        return not self.reasons
+
+
+# --------------------------------------------------------------------------- the held-out test
+# batches of the loss differential: at least this many integrated autocorrelation times long
+# (adjacent batch means then correlate by <~ 1 / (2 x 10)); with 4 the rejection rate of
+# equal-accuracy AR(1) (phi 0.9) residuals was 0.12 at level 0.1, with 10 it is 0.10-0.11
+# (2000 pairs of 300-1000 samples: tests/tuning/test_significance.py) ...
+BATCH_TAUS = 10.0
+# ... at least this many batches (Student t with >= 7 dof: the test keeps power at small
+# levels) and at most this many (beyond 30, t is the normal: more batches add nothing) [-]
+MIN_BATCHES = 8
+MAX_BATCHES = 30
+# the autocorrelation sum's window: the first lag M >= this many times the running estimate
+# (Sokal's automatic window; the estimate's bias is then ~ exp(-5)) [-]
+TAU_WINDOW = 5.0
+
+
+def autocorrelation_time(x: np.ndarray) -> float:
+    """Integrated autocorrelation time 1 + 2 sum_k rho_k of a series [samples] (>= 1): the
+    autocorrelation by FFT, summed up to Sokal's automatic window (``TAU_WINDOW``)."""
+    x = np.asarray(x, dtype=float) - float(np.mean(x))
+    n = x.size
+    if n < 4 or not np.any(x):
+        return 1.0
+    f = np.fft.rfft(x, 2 * n)
+    acf = np.fft.irfft(f * np.conj(f))[:n]
+    acf = acf / acf[0]
+    tau = 1.0
+    for m in range(1, n // 2):
+        tau += 2.0 * acf[m]
+        if m >= TAU_WINDOW * tau:
+            break
+    return max(tau, 1.0)
+
+
+def held_out_test(r0: np.ndarray, r1: np.ndarray) -> float:
+    """One-sided p-value that the model with the effect predicts the held-out part better.
+
+    A Diebold-Mariano test of equal predictive accuracy: the loss differential
+    d_t = r0_t^2 - r1_t^2 (r0, r1: held-out residuals without / with the effect, same
+    samples), H0 mean(d) <= 0. Its variance by batch means (a HAC estimate that stays
+    honest for strongly autocorrelated d): the series is cut into K consecutive batches of
+    at least ``BATCH_TAUS`` integrated autocorrelation times of d (K between
+    ``MIN_BATCHES`` and ``MAX_BATCHES``), and t = mean / (sd of the batch means / sqrt K)
+    is referred to Student t with K - 1 degrees of freedom. Under H0 with stationary
+    residuals the p-value is uniform (tests/tuning/test_significance.py); a fitted effect
+    that is absent makes mean(d) negative (its estimation error only adds to r1), so the
+    test is conservative there.
+    """
+    d = np.asarray(r0, dtype=float) ** 2 - np.asarray(r1, dtype=float) ** 2
+    d = d[np.isfinite(d)]
+    n = d.size
+    if n < 2 * MIN_BATCHES:
+        return 1.0
+    tau = autocorrelation_time(d)
+    k = int(min(max(n // max(int(math.ceil(BATCH_TAUS * tau)), 1), MIN_BATCHES), MAX_BATCHES))
+    b = n // k
+    means = d[n - k * b:].reshape(k, b).mean(axis=1)  # the first n mod k samples dropped
+    m, sd = float(means.mean()), float(means.std(ddof=1))
+    if sd <= 0.0:
+        return 0.0 if m > 0 else 1.0
+    return float(stats.t.sf(m / (sd / math.sqrt(k)), k - 1))
 
 
 def f_test(rss0: float, rss1: float, k: int, n_eff: float, p1: int) -> float:
-    """p-value of the nested F-test: does the richer model (p1 params, k extra) fit better?"""
+    """p-value of the nested F-test: does the richer model (p1 params, k extra) fit better?
+
+    No longer part of :class:`SignificanceRule` (issue 16 part 4: its N_eff = N 2 f_c / fs
+    counted correlated residuals as independent and under-counted scanned forms); kept in
+    the public API of ``tuning.diagnose``."""
     dof = n_eff - p1
     if k <= 0 or dof <= 1 or rss1 <= 0:
         return 1.0 if rss1 >= rss0 else 0.0
     F = max(rss0 - rss1, 0.0) / k / (rss1 / dof)
     return float(stats.f.sf(F, k, dof))
 
-
-# --------------------------------------------------------------------------- forward selection
-# not retried on top of a selected effect: an effect that neither fitted the training data
-# (F-test p at least this) nor reduced the held-out gap [-]; set at development, see
-# docs/diagnosis.md (it only saves fits: such an effect never became significant later)
-HOPELESS_P = 0.5
-# the asymmetric Coulomb form replaces the symmetric one only when it beats it by the F-test
-# at this level on training [-] (the rule's default alpha) ...
-ASYMMETRY_ALPHA = 1e-3
-# ... AND leaves at most this share of the symmetric form's held-out gap (>= 2 % less) [-]:
-# tau_pos / tau_neg are told apart from the offset only by standstill samples, so the
-# asymmetry must generalize; set at development, see docs/diagnosis.md (step 5)
-ASYMMETRY_HELD_RATIO = 0.98
 
 # --------------------------------------------------------------------------- parts and band
 DEFAULT_HOLDOUT = 0.3  # held-out share of a time split [-] (docs/diagnosis.md step 1)

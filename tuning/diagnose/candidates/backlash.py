@@ -18,7 +18,7 @@ from tuning.diagnose.evidence.play import play_basis, play_evidence
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
 from tuning.diagnose.rules import (PLAY_BAND, PLAY_MAX_PRISMATIC, PLAY_MAX_REVOLUTE, PLAY_MAX_TRAVEL, PLAY_RANGE,
-                                   PLAY_WIDTHS, SignificanceRule, f_test)
+                                   PLAY_WIDTHS, SignificanceRule)
 from tuning.diagnose.signals import decimate_log, filled, zero_phase_rows
 from tuning.inverse_model import TorqueTerm, filtered_motion
 from twin.axislog import AxisLog
@@ -150,9 +150,8 @@ def play_widths(ctx: Context) -> np.ndarray:
 def try_play_evidence(ctx, ev, selected, current: Scored, rule: SignificanceRule, res: CandidateResult):
     """Backlash judged on the forward evidence band (``tuning.diagnose.evidence.play``) when the command
     channel's play form was not significant (``res``): the play predicting the band-passed
-    motor position from the current rebuilt from u_q, vs the rigid plant, held-out in the
-    median window (the candidate's ``evidence_reduction``), >= ``min_reduction_dynamic``;
-    F-test on the training output error (Bonferroni by the widths tried); J_load's interval
+    motor position from the current rebuilt from u_q, vs the rigid plant: the significance
+    rule on the held-out output errors (the candidate's ``evidence_reduction``); J_load's interval
     above 0; the band's inertia within ``J_RATIO`` of the matched J; the width above the
     scan's second point. The effort model then gets the command channel's play form at that
     width (J_load re-matched; its channel reduction is the candidate's ``reduction``).
@@ -167,16 +166,10 @@ def try_play_evidence(ctx, ev, selected, current: Scored, rule: SignificanceRule
     if ev.cache.play is False:
         return None
     e, edge = ev.cache.play
-    red = e.reduction
-    p = min(1.0, f_test(e.rss_rigid, e.rss_play, 2, e.n_eff, 2) * e.scanned)
+    v = rule.judge(*e.resid_held, f"output error, {e.band[0]:.4g}-{e.band[1]:.4g} Hz")
+    red, p = v.reduction, v.p
     ci_ok = None if e.J_load_ci is None else bool(e.J_load_ci[0] > 0.0)
-    reasons = []
-    need = max(rule.min_reduction, rule.min_reduction_dynamic)
-    if red < need:
-        reasons.append(f"held-out reduction {red:.1%} < {need:.0%} (output error, median of "
-                       f"{len(e.window_reductions)} windows, {e.band[0]:.4g}-{e.band[1]:.4g} Hz)")
-    if p >= rule.alpha:
-        reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (output error)")
+    reasons = list(v.reasons)
     if rule.require_ci and ci_ok is not True:
         reasons.append("J_load: 95 % interval includes 0 (output error)")
     if not (math.isfinite(e.J) and J_RATIO[0] <= e.J / ctx.J <= J_RATIO[1]):
@@ -211,10 +204,6 @@ class BacklashCandidate(ChannelCandidate):
         # the play alone: the two-mass spring below the split (a floating load coupled in the
         # mean) was the false alarm on effect-free logs (25 %, docs/diagnosis.md)
         return play_scan(ev, ctx, selected, play_widths(ctx))
-
-    def need(self, rule):
-        """The two-mass forms' least reduction (``SignificanceRule.min_reduction_dynamic``)."""
-        return max(rule.min_reduction, rule.min_reduction_dynamic)
 
     def scan_reasons(self, form):
         """A width below the scan's second point: no play resolved."""

@@ -11,7 +11,7 @@ import numpy as np
 from tuning.diagnose.evaluator import Scored, amplitude_check
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
-from tuning.diagnose.rules import SignificanceRule, f_test
+from tuning.diagnose.rules import SignificanceRule
 from twin.errors import DataError, ParameterError
 
 # what a fit that cannot be made raises: the candidate is then "not identifiable" (with a note)
@@ -46,17 +46,13 @@ class Candidate(Protocol):
 
 class ChannelCandidate:
     """An effect judged on the effort channel (module docstring of ``tuning.diagnose``, step 4):
-    held-out reduction, Bonferroni-corrected F-test on training, amplitude interval."""
+    :meth:`SignificanceRule.judge` on the channel's held-out residuals, amplitude interval."""
 
     effect = ""
 
     def forms(self, ctx: Context, ev, selected: list[Form], current: Scored) -> tuple:
         """See :class:`Candidate`."""
         raise NotImplementedError
-
-    def need(self, rule: SignificanceRule) -> float:
-        """Least held-out reduction that counts [-]."""
-        return rule.min_reduction
 
     def scan_reasons(self, form: Form) -> list[str]:
         """Why the scanned form's value is no evidence (at a grid's edge); [] when it is."""
@@ -75,18 +71,11 @@ class ChannelCandidate:
         except NOT_FITTED as exc:
             return not_fitted(effect, notes, exc)
         params = {k: float(v) for k, v in form.physical(sc.fit.params).items()}
-        red = 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else None
-        n_eff = min(sc.n_eff, current.n_eff)
-        p = f_test(current.rss_train, sc.rss_train, form.k, n_eff, sc.p)
-        p = min(1.0, p * form.scanned)
+        v = rule.judge(current.resid_held, sc.resid_held)
         ci_ok, ci_reason = amplitude_check(form, sc.fit)
-        reasons = []
-        need = self.need(rule)
-        if red is None or red < need:
-            reasons.append(f"held-out reduction {0 if red is None else red:.1%} < {need:.0%}")
-        if p >= rule.alpha:
-            reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g}")
+        reasons = list(v.reasons)
         if rule.require_ci and ci_ok is False:
             reasons.append(ci_reason)
         reasons += self.scan_reasons(form)
-        return CandidateResult(effect, params, sc.rms_held, red, not reasons, p, ci_ok, "; ".join(reasons)), sc, form
+        return CandidateResult(effect, params, sc.rms_held, v.reduction, not reasons, v.p, ci_ok,
+                               "; ".join(reasons)), sc, form

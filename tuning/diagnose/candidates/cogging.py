@@ -13,7 +13,7 @@ from tuning.diagnose.evaluator import Evaluator, Scored, amplitude_check
 from tuning.diagnose.forms import Context, Form, filtered_term, make_context
 from tuning.diagnose.result import CandidateResult
 from tuning.diagnose.rules import (COGGING_MAX_ORDER, COGGING_MIN_ORDER, COGGING_MIN_PERIODS, WIDE_BANDS,
-                                   SignificanceRule, f_test)
+                                   SignificanceRule)
 from tuning.diagnose.signals import decimate_log, filled, with_channel, zero_phase_rows
 from tuning.inverse_model import InverseFit
 from twin.axislog import AxisLog
@@ -116,14 +116,10 @@ def wide_cogging(ev: Evaluator, dt_log: float, rule: SignificanceRule) -> WideEv
     _, n, scanned, fc_w, ev_w, base, ctx_w = best
     form = cogging_form(ctx_w, n, scanned)
     sc = ev_w.evaluate([form])
-    red = 1.0 - sc.rms_held / base.rms_held if base.rms_held > 0 else 0.0
-    p = min(1.0, f_test(base.rss_train, sc.rss_train, form.k, min(sc.n_eff, base.n_eff), sc.p) * scanned)
+    v = rule.judge(base.resid_held, sc.resid_held, f"measured i_q, {fc_w:.4g} Hz band")
+    red, p = v.reduction, v.p
     ci_ok, ci_reason = amplitude_check(form, sc.fit)
-    reasons = []
-    if red < rule.min_reduction:
-        reasons.append(f"held-out reduction {red:.1%} < {rule.min_reduction:.0%} (measured i_q, {fc_w:.4g} Hz band)")
-    if p >= rule.alpha:
-        reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (measured i_q, {fc_w:.4g} Hz band)")
+    reasons = list(v.reasons)
     if rule.require_ci and ci_ok is False:
         reasons.append(ci_reason)
     params = {k: float(v) for k, v in form.physical(sc.fit.params).items()}
@@ -155,9 +151,10 @@ def fixed_cogging_form(ev: Evaluator, ctx: Context, amplitude: float, periods: i
 
 
 def try_wide_cogging(ctx, ev, selected, current: Scored, rule: SignificanceRule, notes: list):
-    """Cogging: order, amplitude, phase and the F-test from the wide band (``WideEvidence``);
-    the effort model gets that ripple as a known torque, and the held-out reduction is judged
-    in its own band (where the gap is measured)."""
+    """Cogging: order, amplitude, phase and the amplitude's interval from the wide band
+    (``WideEvidence``, chosen on its training part); the effort model gets that ripple as a
+    known torque, and the significance rule judges it in the gap's band (where the gap is
+    measured)."""
     if ev.cache.wide is None:
         ev.cache.wide = wide_cogging(ev, ctx.dt_log, rule) or False
     w = ev.cache.wide
@@ -166,14 +163,12 @@ def try_wide_cogging(ctx, ev, selected, current: Scored, rule: SignificanceRule,
     wp = w.result.params
     form = fixed_cogging_form(ev, ctx, wp["amplitude"], w.periods, wp["phase"], w.scanned)
     sc = ev.evaluate(selected + [form])
-    red = 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else None
-    reasons = []
-    if red is None or red < rule.min_reduction:
-        reasons.append(f"held-out reduction {0 if red is None else red:.1%} < {rule.min_reduction:.0%}")
-    if not w.result.significant:  # F-test and interval on the wide band (its held-out figure is not the gap's)
+    v = rule.judge(current.resid_held, sc.resid_held)  # the rule where the gap is measured
+    reasons = list(v.reasons)
+    if not w.result.significant:  # the interval on the wide band (its held-out figures are not the gap's)
         reasons += [r for r in w.result.reason.split("; ") if not r.startswith("held-out")]
     params = dict(wp, wide_reduction=w.result.reduction)
-    return CandidateResult("cogging", params, sc.rms_held, red, not reasons, w.result.p_value, w.result.ci_ok,
+    return CandidateResult("cogging", params, sc.rms_held, v.reduction, not reasons, v.p, w.result.ci_ok,
                            "; ".join(reasons)), sc, form
 
 

@@ -15,7 +15,7 @@ from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
 from tuning.diagnose.rules import (CHANNEL_DELAY_SAMPLES, MIN_DELAY_SAMPLES, UNSTABLE_REPLAY, VOLTAGE_BAND,
-                                   SignificanceRule, drive_delay_max, f_test)
+                                   SignificanceRule, drive_delay_max)
 from tuning.diagnose.signals import decimate_log, filled, with_channel
 from tuning.inverse_model import filtered_motion, param_intervals
 from twin.axislog import AxisLog
@@ -85,6 +85,7 @@ class VoltageDelay:
     scanned: int  # grid points (Bonferroni factor)
     R_ci: tuple = (-math.inf, math.inf)  # 95 % intervals of R [ohm] and L [H] at that delay (training)
     L_ci: tuple = (-math.inf, math.inf)
+    resid_held: tuple = ()  # held-out voltage-equation residuals without / with the delay [V] (the rule's)
 
     @property
     def reduction(self) -> float:
@@ -146,13 +147,14 @@ def fit_voltage_delay(train: AxisLog, held: AxisLog, d_max: float, band: float =
     rss1, coef1, _ = rss(best)
     ci = rss(best, ci=True)
 
-    def held_rms(d: float, coef: np.ndarray) -> float:
+    def held_resid(d: float, coef: np.ndarray) -> np.ndarray:
         a, y, _ = voltage_equation(held, d, band)
-        return rms(y - a @ coef)
+        return y - a @ coef
 
-    return VoltageDelay(best, float(coef1[0]), float(coef1[1]), held_rms(0.0, base[1]), held_rms(best, coef1),
+    r0, r1 = held_resid(0.0, base[1]), held_resid(best, coef1)
+    return VoltageDelay(best, float(coef1[0]), float(coef1[1]), rms(r0), rms(r1),
                          base[0], rss1, base[2], grid.size, ci["R"] or (-math.inf, math.inf),
-                         ci["L"] or (-math.inf, math.inf))
+                         ci["L"] or (-math.inf, math.inf), (r0, r1))
 
 
 def try_voltage_delay(ctx, ev, selected, current: Scored, rule: SignificanceRule, notes: list):
@@ -173,19 +175,14 @@ def try_voltage_delay(ctx, ev, selected, current: Scored, rule: SignificanceRule
         form = Form("delay", (), k=1, scanned=vd.scanned, physical=lambda P: {"delay": vd.delay},
                      scan_value={"delay": vd.delay})
     sc = ev.evaluate(selected + [form])
-    red = vd.reduction
-    p = min(1.0, f_test(vd.rss0, vd.rss1, 1, vd.n_eff, 3) * vd.scanned)
+    v = rule.judge(*vd.resid_held, "voltage equation")
+    red = v.reduction
     params = {"delay": vd.delay, "R": vd.R, "L": vd.L, "voltage_rms_before": vd.rms_before,
               "voltage_rms_after": vd.rms_after,
               "effort_reduction": 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else 0.0}
     if declared(ev.raw_train).delay_s > 0:  # the baseline's delay; "delay" is the extra beyond it
         params["declared_delay"] = declared(ev.raw_train).delay_s
-    reasons = []
-    need = max(rule.min_reduction, rule.min_reduction_voltage_delay)
-    if red < need:
-        reasons.append(f"held-out voltage-equation reduction {red:.1%} < {need:.0%}")
-    if p >= rule.alpha:
-        reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (voltage equation)")
+    reasons = list(v.reasons)
     if vd.delay < MIN_DELAY_SAMPLES * ctx.dt_log:
         reasons.append(f"delay {vd.delay:.3g} s < {MIN_DELAY_SAMPLES:g} sample: within the hold / spline "
                        "model of the voltage equation, not resolvable")
@@ -196,7 +193,7 @@ def try_voltage_delay(ctx, ev, selected, current: Scored, rule: SignificanceRule
     if vd.R_ci[1] < 0 or vd.L_ci[1] < 0:
         reasons.append(f"R = {vd.R:.3g} ohm, L = {vd.L:.3g} H at this delay: non-physical (95 % interval "
                        f"below 0)")
-    res = CandidateResult("delay", params, sc.rms_held, params["effort_reduction"], not reasons, p, None,
+    res = CandidateResult("delay", params, sc.rms_held, params["effort_reduction"], not reasons, v.p, None,
                           "; ".join(reasons), evidence=red)
     return res, sc, form
 

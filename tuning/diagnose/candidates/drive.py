@@ -56,7 +56,7 @@ def evidence_inputs(ctx, ev, current: Scored, rule: SignificanceRule) -> dict:
     pos, i_q, u_q of both parts at the log rate and the drive (dt, R, L, ke, kt, b = B / J).
 
     The current is rebuilt from the APPLIED voltage: a delay the voltage equation shows
-    (the delay candidate's evidence: >= min_reduction held-out, >= MIN_DELAY_SAMPLES) is
+    (the delay candidate's evidence: the rule's (a) and (b) on the voltage equation, >= MIN_DELAY_SAMPLES) is
     applied to u_q first, with that fit's R, L (a delayed voltage otherwise makes the
     rebuilt current lead the motion: measured 37 % "flexibility" on a delay log)."""
     if ev.cache.evidence is None:
@@ -65,7 +65,7 @@ def evidence_inputs(ctx, ev, current: Scored, rule: SignificanceRule) -> dict:
         if ev.cache.voltage_delay is None and has_voltage_equation(ev.raw_train):
             ev.cache.voltage_delay = fit_voltage_delay(ev.raw_train, ev.raw_held, drive_delay_max(ctx.dt_log)) or False
         vd = ev.cache.voltage_delay
-        if vd and vd.reduction >= rule.min_reduction and vd.delay >= MIN_DELAY_SAMPLES * ctx.dt_log \
+        if vd and rule.judge(*vd.resid_held).ok and vd.delay >= MIN_DELAY_SAMPLES * ctx.dt_log \
                 and vd.R > 0 and vd.L > 0:
             R, L, d = vd.R, vd.L, vd.delay
         b = max(float(current.fit.params.get("B", 0.0)) / ctx.J, 0.0)

@@ -16,7 +16,7 @@ from tuning.diagnose.evidence.flexibility import J_RATIO, RHO_BOUNDS, ZETA_BOUND
     resonance_highpass
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
-from tuning.diagnose.rules import AT_LOWER_BOUND, AT_UPPER_BOUND, RESONANCE_F_RANGE, RESONANCE_FREQS, RESONANCE_ZETAS, SignificanceRule, f_test
+from tuning.diagnose.rules import AT_LOWER_BOUND, AT_UPPER_BOUND, RESONANCE_F_RANGE, RESONANCE_FREQS, RESONANCE_ZETAS, SignificanceRule
 from tuning.inverse_model import TorqueTerm
 from twin.errors import DataError
 
@@ -90,16 +90,11 @@ def try_flexibility(ctx, ev, selected, current: Scored, rule: SignificanceRule, 
     if e is False:
         return CandidateResult("flexibility", {}, None, None, False, reason="not applicable: no band between the "
                                "two-mass split and fs / 10, or too short for it"), None, None
-    red = e.reduction
-    p = min(1.0, f_test(e.rss_rigid, e.rss_flex, 3, e.n_eff, 4) * e.scanned)
+    v = rule.judge(*e.resid_held, f"output error within an octave of {e.f_load:.4g} Hz; band "
+                   f"{e.band[0]:.4g}-{e.band[1]:.4g} Hz")
+    red, p = v.reduction, v.p
     ci_ok = None if e.rho_ci is None else bool(e.rho_ci[0] > 0.0)
-    need = max(rule.min_reduction, rule.min_reduction_flex)
-    reasons = []
-    if red < need:
-        reasons.append(f"held-out reduction {red:.1%} < {need:.0%} (output error within an octave of "
-                       f"{e.f_load:.4g} Hz; band {e.band[0]:.4g}-{e.band[1]:.4g} Hz)")
-    if p >= rule.alpha:
-        reasons.append(f"F-test p = {p:.2g} >= {rule.alpha:g} (output error)")
+    reasons = list(v.reasons)
     if rule.require_ci and ci_ok is False:
         reasons.append("J_load / J: 95 % interval includes 0")
     if e.zeta >= AT_UPPER_BOUND * ZETA_BOUNDS[1]:
@@ -141,10 +136,6 @@ class FlexibilityCandidate(ChannelCandidate):
         if not ctx.J > 0:
             raise DataError(f"the matched inertia J = {ctx.J:.3g} is not positive: no load inertia to split off")
         return resonance_scan(ctx, ev, selected, current)
-
-    def need(self, rule):
-        """The two-mass forms' least reduction (``SignificanceRule.min_reduction_dynamic``)."""
-        return max(rule.min_reduction, rule.min_reduction_dynamic)
 
     def scan_reasons(self, form):
         """A damping ratio at the grid's top: a broad trend, not a resonance peak."""

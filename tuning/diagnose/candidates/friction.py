@@ -7,7 +7,7 @@ import numpy as np
 
 from tuning.diagnose.candidates.base import ChannelCandidate
 from tuning.diagnose.forms import Context, Form, filtered_term
-from tuning.diagnose.rules import ASYMMETRY_ALPHA, ASYMMETRY_HELD_RATIO, f_test
+from tuning.diagnose.rules import SignificanceRule, held_out_test
 from twin.effects import effect_torque
 from twin.errors import DataError
 
@@ -85,8 +85,10 @@ class CoulombCandidate(ChannelCandidate):
     effect = "coulomb_friction"
 
     def forms(self, ctx, ev, selected, current):
-        """The symmetric form, or the asymmetric one when it beats it by the F-test on training
-        AND by >= 2 % on held-out data (and its torques are not negative)."""
+        """The symmetric form, or the asymmetric one when it predicts the held-out part better by
+        the rule's test at the default level (``held_out_test``: tau_pos / tau_neg are told
+        apart from the offset only by standstill samples, so the asymmetry must generalize)
+        and its torques are not negative."""
         sym = coulomb_form(ctx)
         sc_s = ev.evaluate(selected + [sym])
         asym = coulomb_form(ctx, asymmetric=True)
@@ -94,10 +96,9 @@ class CoulombCandidate(ChannelCandidate):
             sc_a = ev.evaluate(selected + [asym])
         except DataError:  # no standstill: asymmetry and offset cannot be told apart
             return sym, sc_s
-        p = f_test(sc_s.rss_train, sc_a.rss_train, 1, min(sc_s.n_eff, sc_a.n_eff), sc_a.p)
         ok = all(sc_a.fit.params[q] >= 0 for q in asym.nonneg)
-        better = sc_a.rms_held < ASYMMETRY_HELD_RATIO * sc_s.rms_held  # and it must generalize
-        return (asym, sc_a) if (p < ASYMMETRY_ALPHA and ok and better) else (sym, sc_s)
+        better = held_out_test(sc_s.resid_held, sc_a.resid_held) < SignificanceRule().level
+        return (asym, sc_a) if (ok and better) else (sym, sc_s)
 
 
 class StribeckCandidate(ChannelCandidate):

@@ -112,6 +112,7 @@ class FlexEvidence:
     rms_rigid_band: float
     rms_flex_band: float
     scanned: int
+    resid_held: tuple = ()  # held-out output errors within RESONANCE_OCTAVES of f_load, rigid / two-mass (the rule's)
 
     @property
     def reduction(self) -> float:
@@ -211,7 +212,8 @@ def _evidence_on_band(train, held, dt, R, L, ke, kt, b, f_split, band) -> FlexEv
     near0, near1 = _near_resonance(r0, he.dt, f0), _near_resonance(r1, he.dt, f0)
     return FlexEvidence(f0, z, rho, rho_ci, 1.0 / c1 if c1 != 0 else math.inf, 1.0 / c0 if c0 != 0 else math.inf,
                         (f_lo, f_hi), rss0, rss1, n_eff, near0, near1, math.sqrt(np.mean(r0 ** 2)),
-                        math.sqrt(np.mean(r1 ** 2)), grid.size * len(ZETAS) * len(RHOS))
+                        math.sqrt(np.mean(r1 ** 2)), grid.size * len(ZETAS) * len(RHOS),
+                        (near_resonance_part(r0, he.dt, f0), near_resonance_part(r1, he.dt, f0)))
 
 
 def _near_resonance(r: np.ndarray, dt: float, f0: float) -> float:
@@ -228,6 +230,16 @@ def _near_resonance(r: np.ndarray, dt: float, f0: float) -> float:
     k = 2.0 ** RESONANCE_OCTAVES
     m = (f > f0 / k) & (f < f0 * k)
     return math.sqrt(2.0 * float(p[m].sum())) / r.size
+
+
+def near_resonance_part(r: np.ndarray, dt: float, f0: float) -> np.ndarray:
+    """The part of ``r`` within ``RESONANCE_OCTAVES`` of f0 [Hz] (its DFT masked; same unit
+    as r): the series whose rms :func:`_near_resonance` gives, for the significance rule."""
+    f = np.fft.rfftfreq(r.size, dt)
+    k = 2.0 ** RESONANCE_OCTAVES
+    x = np.fft.rfft(r)
+    x[~((f > f0 / k) & (f < f0 * k))] = 0.0
+    return np.fft.irfft(x, r.size)
 
 
 def _rho_interval(tr: EvidenceBand, y, c, f0, z, rho, rss, n_eff):

@@ -103,6 +103,7 @@ class PlayEvidence:
     rms_play: float
     window_reductions: tuple
     scanned: int
+    resid_held: tuple = ()  # held-out output errors, rigid / with the play (the significance rule's)
 
     @property
     def reduction(self) -> float:
@@ -210,4 +211,4 @@ def play_evidence(train: dict, held: dict, *, dt: float, R: float, L: float, ke:
             pass
     J = 1.0 / coef[0] if coef[0] > 0 else math.inf
     return PlayEvidence(float(width), float(coef[1] * J) if coef[0] > 0 else math.inf, ci, J, (f_lo, f_hi),
-                        rss0, rss1, n_eff, rms0, rms1, windows, len(tried))
+                        rss0, rss1, n_eff, rms0, rms1, windows, len(tried), (r0, r1))
