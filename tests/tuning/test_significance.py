@@ -74,20 +74,20 @@ def test_absent_candidate_fitted_on_training_is_rejected_at_most_at_the_level():
 
 
 def test_a_present_effect_is_found_and_the_rule_reports_it():
-    """Power: an effect that removes ~15 % of the held-out rms (y = c x + AR(1) noise, x
-    with ~5 periods in the held-out part) is significant below the rule's per-test level
+    """Power: an effect that removes ~40 % of the held-out rms (y = c x + AR(1) noise, x
+    with ~23 periods in the held-out part) is significant below the rule's per-test level
     (0.01 / 8 candidates: 1.25e-3) with a margin; the rule's
     reduction is 1 - rms1 / rms0 exactly."""
     rng = np.random.default_rng(3)
     t = np.arange(1400) * 2.5e-3
-    x = np.sin(2 * math.pi * 5.3 * t)  # ~5 periods in the held-out second (trajectory-like)
-    y = 0.9 * x + ar1(rng, t.size, 0.9) * 0.5
+    x = np.sin(2 * math.pi * 23.3 * t)  # ~23 periods in the held-out second, several per batch
+    y = 0.9 * x + ar1(rng, t.size, 0.9) * 0.25
     beta = float(x[:1000] @ y[:1000] / (x[:1000] @ x[:1000]))
     r0, r1 = y[1000:], y[1000:] - beta * x[1000:]
     rule = SignificanceRule().for_round(8)
     v = rule.judge(r0, r1)
     assert v.reduction == pytest.approx(1 - math.sqrt(np.mean(r1 ** 2) / np.mean(r0 ** 2)), rel=1e-12)
-    assert v.reduction > 0.1 and v.p < 1e-4 and v.ok
+    assert v.reduction > 0.3 and v.p < 1e-4 and v.ok
     # the same residuals swapped: the effect makes the prediction worse, p ~ 1, not significant
     w = rule.judge(r1, r0)
     assert w.p > 0.99 and not w.ok and len(w.reasons) == 2
