@@ -21,7 +21,7 @@ Pipeline (``diagnose``):
      low-speed friction, on its own (on top of Coulomb once that is selected);
    - ``cogging``: ``Cogging``, periods per revolution scanned 3..256, amplitude and
      phase linear (as sine and cosine coefficients); with a measured ``i_q``, order,
-     amplitude, phase and F-test come from a wide band of the measured current
+     amplitude and phase come from a wide band of the measured current
      (``WideEvidence``) and the ripple enters the model as a known torque;
    - ``gravity``: ``Gravity`` on the link angle (``pos / gear_ratio`` for motor-side
      motion), m g r and phase linear (as cosine and sine coefficients); with ``q2``,
@@ -46,19 +46,24 @@ Pipeline (``diagnose``):
    Terms are *parallel filtered*: each extra torque is passed through the same
    zero-phase filter as the measured effort (the IDIM practice), so a ripple or a
    friction step is compared with what the filter left of it in the measurement.
-4. **Significance** (:class:`SignificanceRule`): an effect counts only if ALL hold:
-   (a) it removes at least ``min_reduction`` of the current held-out gap (rms; for a
-   delay found on the voltage equation, of the held-out voltage-equation residual);
-   (b) a nested F-test on the training data gives p < ``alpha`` (with a Bonferroni
-   factor for scanned grids): the reduction is beyond what noise and the extra
-   parameters explain. Samples filtered at f_c are correlated over ~fs / (2 f_c)
-   samples, so the test counts ``N_eff = N * 2 f_c / fs`` samples (the noise bandwidth,
-   as the inverse model's intervals do);
+4. **Significance** (:class:`SignificanceRule`): ONE rule for every effect, run on the
+   held-out residuals of the channel the effect is judged on (the effort channel; a delay:
+   the voltage equation; flexibility and backlash with ``u_q``: the forward evidence band),
+   without (r0) and with (r1) the effect, both fitted on training only. It counts if ALL hold:
+   (a) a held-out predictive test (Diebold-Mariano, :func:`held_out_test`): the loss
+   differential r0^2 - r1^2 has a positive mean, one-sided p < ``level`` / (candidates in
+   the round), its variance by batch means (batches of >= 10 integrated autocorrelation
+   times, Student t): the false-alarm level holds by construction on the log at hand for
+   any stationary noise. Grids (delays, widths, frequencies, orders, limits) are scanned on
+   training only, so the held-out test needs no grid factor;
+   (b) practical relevance: it removes at least ``min_reduction`` (5 %) of the held-out
+   rms on that channel (the same number for every effect: a drive built differently from
+   the twin is no noise, and a test alone flags its misfit on long logs);
    (c) its parameters are physically meaningful: the amplitude's 95 % interval excludes
-   0 (and friction torques are not negative).
+   0, friction torques are not negative, scanned values off their bounds.
    Forward selection keeps the best significant effect (largest held-out reduction),
-   re-tests the others on top of it (except those that did not apply, or neither fitted
-   the training data, p >= 0.5, nor reduced the held-out gap), and stops when none is
+   re-tests the others on top of it (except those that did not apply or did not reduce
+   the held-out gap at all), and stops when none is
    significant (``none`` if nothing was kept).
    Between the two friction forms the better TRAINING fit goes first (``friction_choice``).
    Before any effect is selected, ``check_stationarity`` asks whether training and held-out
@@ -82,11 +87,11 @@ from tuning.diagnose.command import command_loop
 from tuning.diagnose.pipeline import diagnose
 from tuning.diagnose.report import format_summary, write_plots, write_report
 from tuning.diagnose.result import FORMAT, CandidateResult, GapDiagnosis
-from tuning.diagnose.rules import SignificanceRule, f_test
+from tuning.diagnose.rules import SignificanceRule, f_test, held_out_test
 from tuning.diagnose.signals import decimate_log
 from tuning.diagnose.split import check_suitable
 from twin.effects import EFFECT_NAMES
 
 __all__ = ["FORMAT", "EFFECT_NAMES", "SignificanceRule", "CandidateResult", "GapDiagnosis", "diagnose",
            "write_report", "write_plots", "format_summary", "check_suitable", "decimate_log", "command_loop",
-           "f_test"]
+           "f_test", "held_out_test"]

@@ -21,8 +21,9 @@ class CandidateResult:
         rms_after: Held-out gap with the effect added [channel unit].
         reduction: 1 - rms_after / rms_before, rms_before being the gap of the model it was
             added to (the baseline for the first round) [-].
-        significant: All three tests passed.
-        p_value: F-test p-value on training (Bonferroni-corrected), None if not computed.
+        significant: The significance rule's (a), (b), (c) hold.
+        p_value: One-sided p-value of the held-out test on the judged channel (not
+            corrected: the rule compares it with level / candidates), None if not computed.
         ci_ok: Amplitude interval excludes 0 (None when not computable).
         reason: Why it is not significant ('' when it is).
         evidence: The held-out reduction the rule judged when the effect is judged on its

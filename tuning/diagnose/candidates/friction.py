@@ -16,8 +16,8 @@ def coulomb_form(ctx: Context, asymmetric: bool = False) -> Form:
     """CoulombFriction. Symmetric: tau_c sign(v) (with the model's offset it already gives
     tau_pos = tau_c + offset, tau_neg = tau_c - offset away from standstill). Asymmetric:
     tau_pos and tau_neg separately (told apart from an offset only by standstill samples;
-    kept only when it beats the symmetric form by the F-test on training AND by >= 2 % on
-    held-out data, see ``CoulombCandidate.forms``)."""
+    kept only when it predicts the held-out part better than the symmetric form by the
+    significance rule's test, see ``CoulombCandidate.forms``)."""
     v_eps = max(1e-3 * ctx.v_scale, 1e-12)
     n = "coulomb_friction."
     big = 10 * ctx.effort_scale + 1.0
