@@ -102,7 +102,7 @@ class Verdict:
 
 
 # --------------------------------------------------------------------------- the held-out test
-# batches of the loss differential: at least this many integrated autocorrelation times long
+# batches of the test's products: at least this many integrated autocorrelation times long
 # (adjacent batch means then correlate by <~ 1 / (2 x 10)); with 4 the rejection rate of
 # equal-accuracy AR(1) (phi 0.9) residuals was 0.12 at level 0.1, with 10 it is 0.10-0.11
 # (2000 pairs of 300-1000 samples: tests/tuning/test_significance.py) ...
@@ -135,32 +135,45 @@ def autocorrelation_time(x: np.ndarray) -> float:
 
 
 def held_out_test(r0: np.ndarray, r1: np.ndarray) -> float:
-    """One-sided p-value that the model with the effect predicts the held-out part better.
+    """One-sided p-value that the effect's held-out prediction explains the current model's
+    held-out residual (the effect is present).
 
-    A Diebold-Mariano test of equal predictive accuracy: the loss differential
-    d_t = r0_t^2 - r1_t^2 (r0, r1: held-out residuals without / with the effect, same
-    samples), H0 mean(d) <= 0. Its variance by batch means (a HAC estimate that stays
-    honest for strongly autocorrelated d): the series is cut into K consecutive batches of
-    at least ``BATCH_TAUS`` integrated autocorrelation times of d (K between
-    ``MIN_BATCHES`` and ``MAX_BATCHES``), and t = mean / (sd of the batch means / sqrt K)
-    is referred to Student t with K - 1 degrees of freedom. Under H0 with stationary
-    residuals the p-value is uniform (tests/tuning/test_significance.py); a fitted effect
-    that is absent makes mean(d) negative (its estimation error only adds to r1), so the
-    test is conservative there.
+    A forecast-encompassing test (Harvey, Leybourne and Newbold 1998; the regression form
+    of the Diebold-Mariano family): with e = r0 - r1 (the effect's held-out prediction,
+    fixed by the TRAINING fit), regress r0_t = lambda e_t + eps_t; H0: lambda <= 0 (e does
+    not explain r0: the effect is absent), H1: lambda > 0. t = sum(r0 e) / se, the standard
+    error by batch means of the products eps_t e_t (a HAC estimate that stays honest for
+    strongly autocorrelated residuals): the held-out samples are cut into K consecutive
+    batches of at least ``BATCH_TAUS`` integrated autocorrelation times of the product
+    (K between ``MIN_BATCHES`` and ``MAX_BATCHES``), and t is referred to Student t with
+    K - 1 degrees of freedom. The variance is that of the noise the effect does not
+    explain (eps), not of the effect's own pattern: an effect at a few reversals keeps its
+    power. mean(r0^2 - r1^2) > 0 is lambda > 1/2: the rule's floor (b) asks for a real
+    reduction on top. Under H0 with stationary residuals the p-value is ~uniform, and
+    batch sums of unequal size only make it conservative (a self-normalized sum of
+    symmetric terms, Efron 1969); tests/tuning/test_significance.py measures it.
     """
-    d = np.asarray(r0, dtype=float) ** 2 - np.asarray(r1, dtype=float) ** 2
-    d = d[np.isfinite(d)]
-    n = d.size
-    if n < 2 * MIN_BATCHES:
+    r0, r1 = np.asarray(r0, dtype=float), np.asarray(r1, dtype=float)
+    ok = np.isfinite(r0) & np.isfinite(r1)
+    r0, e = r0[ok], r0[ok] - r1[ok]
+    n = r0.size
+    ee = float(e @ e)
+    if n < 2 * MIN_BATCHES or ee <= 0.0:
         return 1.0
-    tau = autocorrelation_time(d)
+    num = float(r0 @ e)
+    c = (r0 - num / ee * e) * e  # eps_t e_t: the noise the effect leaves, weighted by its prediction
+    tau = autocorrelation_time(c)
     k = int(min(max(n // max(int(math.ceil(BATCH_TAUS * tau)), 1), MIN_BATCHES), MAX_BATCHES))
-    b = n // k
-    means = d[n - k * b:].reshape(k, b).mean(axis=1)  # the first n mod k samples dropped
-    m, sd = float(means.mean()), float(means.std(ddof=1))
-    if sd <= 0.0:
-        return 0.0 if m > 0 else 1.0
-    return float(stats.t.sf(m / (sd / math.sqrt(k)), k - 1))
+    edges = np.linspace(0, n, k + 1).astype(int)
+    sums = np.add.reduceat(c, edges[:-1])
+    lev = np.add.reduceat(e * e, edges[:-1]) / ee  # each batch's leverage on lambda
+    # the batch jackknife (CR3): eps leaves out what lambda fitted, most where a batch holds
+    # much of e; dividing by 1 - leverage restores the noise's variance (HC0 understated it:
+    # 0.13 at level 0.1 for a slow random e)
+    var_total = float(np.sum((sums / np.maximum(1.0 - lev, 1e-12)) ** 2))
+    if var_total <= 0.0:
+        return 0.0 if num > 0 else 1.0
+    return float(stats.t.sf(num / math.sqrt(var_total), k - 1))
 
 
 def f_test(rss0: float, rss1: float, k: int, n_eff: float, p1: int) -> float:
