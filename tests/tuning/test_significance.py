@@ -1,6 +1,7 @@
 """The significance rule's held-out test is calibrated by construction: on residuals where the
-candidate is truly absent its rejection rate at level a is at most a plus its binomial margin,
-for white, AR(1) and band-limited residuals (what the diagnosis' decimated band leaves)."""
+candidate is truly absent (fitted on a training part of pure noise) its rejection rate at level
+a is at most a plus its binomial margin, for white, AR(1) and band-limited residuals (what the
+diagnosis' decimated band leaves) and for ripple, friction-like and slow candidates."""
 
 from __future__ import annotations
 
@@ -35,59 +36,66 @@ def band(rng, n, wn=0.5):
     return signal.sosfiltfilt(sos, rng.standard_normal(n + 400))[200:-200]
 
 
-CASES = {"white": lambda rng, n: rng.standard_normal(n), "ar0.9": lambda rng, n: ar1(rng, n, 0.9),
-         "band": band}
+NOISES = {"white": lambda rng, n: rng.standard_normal(n), "ar0.9": lambda rng, n: ar1(rng, n, 0.9),
+          "band": band}
+N_TRAIN = 1000  # training samples the absent candidate is fitted on
+DT = 2.5e-3  # decimated sample time [s] (4 f_c at f_c = 100 Hz)
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
-def test_equal_accuracy_rejects_at_most_the_level(case):
-    """H0 exactly (mean d = 0): r0, r1 independent draws of the same noise: the p-values are
-    ~uniform, so the rejection rate at a is a within its binomial margin (both sides: the
-    test is neither over- nor far under-sized)."""
+def candidate_column(rng, kind: str, n: int) -> np.ndarray:
+    """An effect's regressor over training + held-out: a ripple (sine, ~5 periods per held-out
+    second), a friction-like sign at a few reversals (sparse: most of it at the switches),
+    or a slow random process (a load-dependent term)."""
+    t = np.arange(n) * DT
+    if kind == "sine":
+        return np.sin(2 * math.pi * 5.3 * t + rng.uniform(0, 2 * math.pi))
+    if kind == "sparse":
+        return np.tanh(20 * np.sin(2 * math.pi * 0.7 * t + rng.uniform(0, 2 * math.pi)))
+    return band(rng, n, 0.05)
+
+
+def absent_candidate_p(rng, noise: str, kind: str) -> float:
+    """The diagnosis' situation with the candidate truly absent: pure noise residuals, the
+    candidate's amplitude fitted by least squares on the TRAINING part, the held-out part
+    judged by the rule's test (r0: residual without it, r1: with it)."""
+    x = candidate_column(rng, kind, N_TRAIN + N_HELD)
+    y = NOISES[noise](rng, N_TRAIN + N_HELD)
+    beta = float(x[:N_TRAIN] @ y[:N_TRAIN] / (x[:N_TRAIN] @ x[:N_TRAIN]))
+    return held_out_test(y[N_TRAIN:], y[N_TRAIN:] - beta * x[N_TRAIN:])
+
+
+@pytest.mark.parametrize("noise", sorted(NOISES))
+def test_absent_candidate_rejects_at_most_the_level(noise):
+    """H0 (the effect absent, its prediction independent of the held-out noise): for each
+    kind of candidate the rejection rate at a is at most a + its binomial margin, and at
+    least half of a minus it (p ~ uniform: the test is not far under-sized either, which
+    would waste power)."""
     rng = np.random.default_rng(16)
-    gen = CASES[case]
-    p = np.array([held_out_test(gen(rng, N_HELD), gen(rng, N_HELD)) for _ in range(REPS)])
-    for a in LEVELS:
-        rate = float(np.mean(p < a))
-        assert rate <= a + margin(a, REPS), (case, a, rate)
-        # under-sized by more than half the level would waste power (batch means with >= 8 batches)
-        assert rate >= 0.5 * a - margin(a, REPS), (case, a, rate)
+    for kind in ("sine", "sparse", "slow"):
+        p = np.array([absent_candidate_p(rng, noise, kind) for _ in range(REPS)])
+        for a in LEVELS:
+            rate = float(np.mean(p < a))
+            assert rate <= a + margin(a, REPS), (noise, kind, a, rate)
+            assert rate >= 0.5 * a - margin(a, REPS), (noise, kind, a, rate)
 
 
-def test_absent_candidate_fitted_on_training_is_rejected_at_most_at_the_level():
-    """The diagnosis' situation: a candidate column x (a smooth, trajectory-like signal)
-    fitted by least squares on the TRAINING part of pure AR(1) residuals, then scored on
-    the held-out part: its estimation error only adds to r1 (E d < 0), so the rejection
-    rate at a stays below a + margin (it is conservative)."""
-    rng = np.random.default_rng(7)
-    n_tr, n_h = 1000, N_HELD
-    t = np.arange(n_tr + n_h) * 2.5e-3
-    p = []
-    for _ in range(REPS):
-        x = np.sin(2 * math.pi * 1.3 * t + rng.uniform(0, 2 * math.pi)) + 0.5 * np.sign(np.sin(2 * math.pi * 0.7 * t))
-        y = ar1(rng, n_tr + n_h, 0.9)
-        beta = float(x[:n_tr] @ y[:n_tr] / (x[:n_tr] @ x[:n_tr]))
-        p.append(held_out_test(y[n_tr:], y[n_tr:] - beta * x[n_tr:]))
-    p = np.array(p)
-    for a in LEVELS:
-        assert float(np.mean(p < a)) <= a + margin(a, REPS)
-
-
-def test_a_present_effect_is_found_and_the_rule_reports_it():
-    """Power: an effect that removes ~40 % of the held-out rms (y = c x + AR(1) noise, x
-    with ~23 periods in the held-out part) is significant below the rule's per-test level
-    (0.01 / 8 candidates: 1.25e-3) with a margin; the rule's
-    reduction is 1 - rms1 / rms0 exactly."""
+@pytest.mark.parametrize("kind", ["sine", "sparse"])
+def test_a_present_effect_is_found_and_the_rule_reports_it(kind):
+    """Power: an effect that removes 27-41 % of the held-out rms (y = c x + AR(1) noise; x a
+    ripple, or a friction-like sign acting mostly at a few reversals, where a loss-differential
+    test with batch means had no power) is significant at the rule's per-test level
+    (0.01 / 8 candidates: 1.25e-3; measured p 4-5e-4: 400 samples of AR(1) at phi 0.9 hold
+    ~20 independent ones, so 8 batches and Student t with 7 dof); the rule's reduction is
+    1 - rms1 / rms0 exactly."""
     rng = np.random.default_rng(3)
-    t = np.arange(1400) * 2.5e-3
-    x = np.sin(2 * math.pi * 23.3 * t)  # ~23 periods in the held-out second, several per batch
-    y = 0.9 * x + ar1(rng, t.size, 0.9) * 0.25
-    beta = float(x[:1000] @ y[:1000] / (x[:1000] @ x[:1000]))
-    r0, r1 = y[1000:], y[1000:] - beta * x[1000:]
+    x = candidate_column(rng, kind, N_TRAIN + N_HELD)
+    y = 0.7 * x + 0.25 * ar1(rng, x.size, 0.9)
+    beta = float(x[:N_TRAIN] @ y[:N_TRAIN] / (x[:N_TRAIN] @ x[:N_TRAIN]))
+    r0, r1 = y[N_TRAIN:], y[N_TRAIN:] - beta * x[N_TRAIN:]
     rule = SignificanceRule().for_round(8)
     v = rule.judge(r0, r1)
     assert v.reduction == pytest.approx(1 - math.sqrt(np.mean(r1 ** 2) / np.mean(r0 ** 2)), rel=1e-12)
-    assert v.reduction > 0.3 and v.p < 1e-4 and v.ok
+    assert v.reduction > 0.2 and v.p < rule.alpha and v.ok, v
     # the same residuals swapped: the effect makes the prediction worse, p ~ 1, not significant
     w = rule.judge(r1, r0)
     assert w.p > 0.99 and not w.ok and len(w.reasons) == 2
