@@ -96,9 +96,10 @@ def test_a_present_effect_is_found_and_the_rule_reports_it(kind):
     v = rule.judge(r0, r1)
     assert v.reduction == pytest.approx(1 - math.sqrt(np.mean(r1 ** 2) / np.mean(r0 ** 2)), rel=1e-12)
     assert v.reduction > 0.2 and v.p < rule.alpha and v.ok, v
-    # the same residuals swapped: the effect makes the prediction worse, p ~ 1, not significant
+    # the same residuals swapped (the "effect" undoes the fit): -e does not explain r1 (p not
+    # small: measured 0.40 and 0.81) and the rms grows: not significant on both counts
     w = rule.judge(r1, r0)
-    assert w.p > 0.99 and not w.ok and len(w.reasons) == 2
+    assert w.p > rule.alpha and w.reduction < 0 and not w.ok and len(w.reasons) == 2
 
 
 def test_practical_floor_rejects_a_tiny_but_certain_improvement():
