@@ -200,9 +200,10 @@ def test_kuka_axis2_friction_found_gravity_visible_on_training(shared_data):
     d = diagnose(a, None, rng=np.random.default_rng(0), candidates=("coulomb_friction", "gravity"))
     assert d.selected[:1] == ["coulomb_friction"]  # friction dominates the held-out gap of axis 2
     grav = next(c for c in d.candidates if c.effect == "gravity")
-    # gravity is visible in the training data (F-test) but a single-angle m g r cos(q2 + phi) does
-    # not extrapolate to the held-out poses (axis 2 also carries the q2 + q3 term): see docs.
-    assert grav.p_value < 1e-3
+    # gravity fits the training data but a single-angle m g r cos(q2 + phi) does not extrapolate
+    # to the held-out poses (axis 2 also carries the q2 + q3 term): see docs. The rule judges on
+    # held-out data: a negative reduction (measured -7.2 %) and no held-out evidence (p 0.43)
+    assert grav.reduction < 0 and not grav.significant and grav.p_value > 0.01
     assert d.matched["baseline"]["offset"] < 0  # the mean gravity load sits in the offset
 
 
@@ -247,12 +248,12 @@ def test_reduced_gap_benchmark_one_log_per_effect():
         results.append((lab, d.selected[0] if d.selected else "none", d.final["reduction"]))
     res = score(results)
     assert res["false_alarms_none"] == 0  # the brief: no false alarm on `none`
-    # Measured on this seed: 6 of 8 (backlash and a resonance above the band are missed,
-    # docs/diagnosis.md); the full benchmark's figures are in the docs.
+    # Measured on this seed: 6 of 8 (since the one significance rule, issue 16 part 4: Stribeck
+    # 38 % and cogging 32 % held-out, but p = 0.07 and 0.04 on their 0.9 s held-out part, above
+    # 0.01 / 8; docs/diagnosis.md); the full benchmark's figures are in the docs.
     assert res["top1"] >= 6 / 8
-    # the large in-band effects, cogging (order found on the measured current's wide band) and
-    # delay (voltage equation)
-    for lab in ("coulomb_friction", "gravity", "saturation", "cogging", "delay"):
+    # the large in-band effects and delay (voltage equation)
+    for lab in ("coulomb_friction", "gravity", "saturation", "delay"):
         assert res["per_effect"][lab]["top1"] == 1.0
 
 
