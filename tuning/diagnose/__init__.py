@@ -50,11 +50,12 @@ Pipeline (``diagnose``):
    held-out residuals of the channel the effect is judged on (the effort channel; a delay:
    the voltage equation; flexibility and backlash with ``u_q``: the forward evidence band),
    without (r0) and with (r1) the effect, both fitted on training only. It counts if ALL hold:
-   (a) a held-out predictive test (Diebold-Mariano, :func:`held_out_test`): the loss
-   differential r0^2 - r1^2 has a positive mean, one-sided p < ``level`` / (candidates in
-   the round), its variance by batch means (batches of >= 10 integrated autocorrelation
-   times, Student t): the false-alarm level holds by construction on the log at hand for
-   any stationary noise. Grids (delays, widths, frequencies, orders, limits) are scanned on
+   (a) a held-out predictive test (forecast encompassing, :func:`held_out_test`): the
+   effect's held-out prediction e = r0 - r1 explains r0 (r0 = lambda e + eps, lambda > 0),
+   one-sided p < ``level`` / (candidates in the round), its variance by batch means of
+   eps e (batches of >= 10 integrated autocorrelation times, each divided by 1 - its
+   leverage, Student t): the false-alarm level holds by construction on the log at hand
+   for stationary noise. Grids (delays, widths, frequencies, orders, limits) are scanned on
    training only, so the held-out test needs no grid factor;
    (b) practical relevance: it removes at least ``min_reduction`` (5 %) of the held-out
    rms on that channel (the same number for every effect: a drive built differently from

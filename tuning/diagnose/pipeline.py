@@ -297,7 +297,7 @@ def _how_far(log: AxisLog, parts: _Parts, ch: _Channel, ctx, ev: Evaluator, base
         by_position=gap_by_position(s_held.pos, r0), by_frequency=gap_by_frequency(r0, ctx.dt),
         by_frequency_after=gap_by_frequency(r1, ctx.dt), rounds=sel.rounds,
         matched={"baseline": matched_base, "final": matched, "cutoff_hz": ctx.fc, "fits": ev.fits,
-                 "rule": {"test": "held-out loss differential, batch means (Diebold-Mariano)",
+                 "rule": {"test": "held-out forecast encompassing, batch-jackknife variance",
                           "level": rule.level, "bonferroni": "candidates per round",
                           "min_reduction": rule.min_reduction, "require_ci": rule.require_ci}},
         notes=notes, stationarity=stationarity, t=s_held.t, pos=s_held.pos, residual_before=r0, residual_after=r1,

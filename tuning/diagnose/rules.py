@@ -1,7 +1,8 @@
 """When an added effect counts, and every threshold the diagnosis judges by.
 
-The significance rule (:class:`SignificanceRule`, step 4 of ``tuning.diagnose``) and the
-nested F-test; then each threshold as a named constant with what it is [unit] and the
+The significance rule (:class:`SignificanceRule`, step 4 of ``tuning.diagnose``), its
+held-out test (:func:`held_out_test`) and the nested F-test (public, no longer part of the
+rule); then each threshold as a named constant with what it is [unit] and the
 measurement behind it. Where the code's history gives no measurement, the comment says
 "set at development, see docs/diagnosis.md" (the benchmark figures there were measured with
 these values)."""
@@ -26,14 +27,14 @@ class SignificanceRule:
     On the channel the effect is judged on (the effort channel; a delay: the voltage
     equation; flexibility and backlash with ``u_q``: the forward evidence band), the
     held-out residuals of the current model (r0) and of the model with the effect (r1),
-    both fitted on training only, give the loss differential d_t = r0_t^2 - r1_t^2. The
-    effect counts when ALL hold:
+    both fitted on training only, are compared. The effect counts when ALL hold:
 
-    (a) predictive test (:func:`held_out_test`): mean(d) > 0 with a one-sided p below
-        ``level / tests`` (Bonferroni by the candidates judged in the round). Every grid
-        an effect scans (delays, play widths, load frequencies, orders, limits) is chosen
-        on TRAINING only, so the held-out part is a clean test of the chosen form and no
-        grid factor enters;
+    (a) predictive test (:func:`held_out_test`, forecast encompassing): the effect's
+        held-out prediction r0 - r1 explains r0, one-sided p below ``level / tests``
+        (Bonferroni by the candidates judged in the round). Every grid an effect scans
+        (delays, play widths, load frequencies, orders, limits) is chosen on TRAINING
+        only, so the held-out part is a clean test of the chosen form and no grid factor
+        enters;
     (b) practical relevance: it removes at least ``min_reduction`` of the held-out rms on
         that channel (the same number for every effect: a drive built differently from the
         twin is no noise, and a test alone flags its misfit on long logs);
