@@ -74,7 +74,8 @@ from twin.errors import DataError, LogFormatError, ParameterError
 from twin.metrics import rms
 
 __all__ = ["TorqueTerm", "InverseFit", "fit_inverse", "as_torque_term", "filtered_motion",
-           "FilteredLog", "default_cutoff_hz", "coulomb_term", "param_intervals"]
+           "FilteredLog", "default_cutoff_hz", "coulomb_term", "param_intervals", "zero_phase", "derivative",
+           "log_column"]
 
 TorqueFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -267,6 +268,26 @@ def _derivative(x: np.ndarray, dt: float) -> np.ndarray:
     d[0] = (x[1] - x[0]) / dt
     d[-1] = (x[-1] - x[-2]) / dt
     return d
+
+
+def zero_phase(x: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
+    """The module's zero-phase filter (4th-order Butterworth forward and backward) of ``x``
+    sampled every ``dt`` [s] at ``cutoff_hz`` [Hz] (the one filter every signal goes through)."""
+    return _zero_phase(x, dt, cutoff_hz)
+
+
+def derivative(x: np.ndarray, dt: float) -> np.ndarray:
+    """The module's 5-point central difference of ``x`` sampled every ``dt`` [s] [unit/s]."""
+    return _derivative(x, dt)
+
+
+def log_column(log, name: str) -> np.ndarray | None:
+    """Column ``name`` of a log as float, short gaps (<= 5 %) interpolated; None if absent or empty.
+
+    Raises:
+        DataError: More than 5 % of the column is missing.
+    """
+    return _column(log, name)
 
 
 def _column(log, name: str) -> np.ndarray | None:

@@ -75,7 +75,9 @@ from twin.kernel import closed_loop_batch, tracking_cost_batch
 from twin.metrics import rms
 from twin.params import CascadeGains, FOPIGains, MotorParams
 from twin.plants import Plant, get_plant
-from twin.structure import S_EST_COUNTS, TEXTBOOK, DriveStructure
+from twin.structure import S_DELAY, S_EST_COUNTS, S_FF_KE, TEXTBOOK, DriveStructure
+from tuning.equation_error import (NOT_IDENTIFIED_HALF_WIDTH, Z95, EquationErrorFit, combine, fit_equation_error,
+                                   hac_covariance)
 from tuning.inverse_model import fit_inverse
 from tuning.pso import pso
 from tuning.space import Param, ParamSpace
@@ -87,6 +89,13 @@ __all__ = ["MatchResult", "match_log", "save_result", "METHODS", "PHYSICAL_PARAM
 METHODS = ("auto", "closed_loop", "inverse")
 PHYSICAL_PARAMS = ("J", "B", "R", "L", "Kt", "Ke")
 COEFF_PARAMS = ("a_e", "b_e", "c_emf", "a_m", "b_m", "g_load")
+REPLAY_HAC_TAUS = 4.0
+"""Bandwidth of the replay's HAC covariance in integrated autocorrelation times of its
+residual [-] (``tuning.match.effective_samples``): a replay's residual drifts with the
+trajectory, so the sandwich must reach several correlation times (coverage: docs/diagnosis.md)."""
+STRUCTURE_GAIN = 0.5
+"""Structure check: a candidate structure is named when the replay refitted with it leaves
+at most this share of the replay's cost [-] (it halves the gap, far beyond noise)."""
 UNITS = {"J": "kg m^2", "B": "N m s/rad", "R": "ohm", "L": "H", "Kt": "N m/A", "Ke": "V s/rad",
          "a_e": "1/s", "b_e": "A/(V s)", "c_emf": "A/(s speed)", "a_m": "1/s", "b_m": "speed/(A s)",
          "g_load": "speed/(N m s)", "offset": "N m"}
@@ -112,6 +121,11 @@ class MatchResult:
         notes: What the caller should know.
         window: The windows a big log was matched and scored on
             (``tuning.windows.Windows.as_dict``), None when the whole log was used.
+        methods: Per parameter, the method whose value is reported: ``equation_error``,
+            ``closed_loop`` or ``inverse`` (module docstring, "Which value is reported").
+        cross_check: Per parameter the other method's value and interval
+            (``{"equation_error": v, "equation_error_ci95": [lo, hi], "closed_loop": v,
+            "closed_loop_ci95": [lo, hi]}``) where both ran; empty otherwise.
     """
 
     params: dict[str, float]
@@ -126,6 +140,8 @@ class MatchResult:
     nominal: dict[str, float] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
     window: dict | None = None
+    methods: dict[str, str] = field(default_factory=dict)
+    cross_check: dict[str, dict] = field(default_factory=dict)
 
     def as_dict(self, log_path: str | None = None) -> dict:
         """The ``match/1`` JSON document (no NaN: null, with a note)."""
@@ -161,6 +177,10 @@ class MatchResult:
             "channel": self.channel,
             "wall_s": num(self.wall_s, "wall_s"),
             "method": self.method,
+            "methods": {k: self.methods.get(k, self.method) for k in params if params[k] is not None},
+            "cross_check": {k: {m: (None if v is None else [num(x, f"cross_check.{k}") for x in v]
+                                    if isinstance(v, (tuple, list)) else num(v, f"cross_check.{k}"))
+                                for m, v in d.items()} for k, d in self.cross_check.items()},
             "history": [num(v, "history") for v in self.history],
             "log": None if log_path is None else str(log_path),
             "window": self.window,
@@ -491,10 +511,10 @@ def _closed_loop(train: _Replay, window: _Replay, model: _Model, space: ParamSpa
 
 
 def _log_intervals(values: np.ndarray, jac: np.ndarray, resid: np.ndarray, names: Sequence[str]) -> dict:
+    """95 % intervals of the replay's parameters in log coordinates: HAC sandwich (module docstring)."""
     n, p = jac.shape
-    n_eff = max(min(float(n), effective_samples(resid)), p + 1.0)
-    s2 = float(resid @ resid) / max(n - p, 1)
-    tq = float(stats.t.ppf(0.975, n_eff - p))
+    tau = n / max(effective_samples(resid), 1.0)
+    lags = int(min(n // 4, math.ceil(REPLAY_HAC_TAUS * tau)))
     try:
         w, vec = linalg.eigh(jac.T @ jac)
     except (linalg.LinAlgError, ValueError):
@@ -502,13 +522,13 @@ def _log_intervals(values: np.ndarray, jac: np.ndarray, resid: np.ndarray, names
     # Directions the data do not see (eigenvalue ~0) must not get zero variance, as a
     # pseudo-inverse would give: a parameter with weight on them is unidentified (inf sd).
     null = w <= 1e-12 * max(float(w.max()), 1e-300)
-    inv_w = np.where(null, 0.0, 1.0 / np.where(null, 1.0, w))
-    cov = (vec * inv_w) @ vec.T * s2 * (n / n_eff)
+    cov = hac_covariance(jac, resid, lags)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     sd = np.where(np.sum(vec[:, null] ** 2, axis=1) > 1e-6, np.inf, sd)
-    # An interval wider than e^700 (overflow) means the parameter is not identified by
-    # this log: None (written as null), like a non-finite standard deviation.
-    return {k: (float(v * math.exp(-tq * s)), float(v * math.exp(tq * s))) if np.isfinite(s) and tq * s < 700.0
+    # a half-width beyond NOT_IDENTIFIED_HALF_WIDTH of the value (on the wide side) means
+    # the log does not pin the parameter: None (written as null, "not identified")
+    wide = math.log1p(NOT_IDENTIFIED_HALF_WIDTH)
+    return {k: (float(v * math.exp(-Z95 * s)), float(v * math.exp(Z95 * s))) if np.isfinite(s) and Z95 * s <= wide
             else None for k, v, s in zip(names, values, sd)}
 
 
@@ -605,6 +625,63 @@ def match_log(log, *, validate=None, params: Sequence[str] | None = None, method
     return result
 
 
+def _equation_error(train_log, names: Sequence[str], notes: list[str]) -> EquationErrorFit | None:
+    """The equation-error fit of the training part (None when its channels allow neither equation)."""
+    try:
+        ee = fit_equation_error(train_log)
+    except (LogFormatError, DataError, ParameterError) as exc:
+        notes.append(f"equation error not possible: {exc}")
+        return None
+    notes += [n for n in ee.notes if not n.startswith(("torque balance not usable", "voltage equation not usable"))
+              or any(k in names for k in ("J", "B", "R", "L"))]
+    return ee if ee.params else None
+
+
+def _structure_check(model: _Model, train: _Replay, space: ParamSpace, values: np.ndarray,
+                     disagree: Sequence[str], cross: Mapping[str, dict], meta: Mapping) -> list[str]:
+    """Notes naming the likely undeclared structure when the replay and the equation error disagree.
+
+    Each candidate the log does not declare (a back-EMF feed-forward; one more sample of
+    voltage delay) is replayed, its parameters refitted by least squares from the
+    equation-error start; one that leaves <= :data:`STRUCTURE_GAIN` of the replay's cost is named.
+    """
+    def fmt(k):
+        c = cross[k]
+        return (f"{k}: replay {c['closed_loop']:.4g} vs equation error {c['equation_error']:.4g}")
+
+    out = [f"structure check: the closed-loop replay and the equation-error fit disagree beyond their 95 % "
+           f"intervals ({'; '.join(fmt(k) for k in disagree)}): the replayed loop is not the drive's"]
+    base_cost = float(np.sum(_residuals(model, train, values[None, :])[0] ** 2))
+    start = ParamSpace(replace(p, value=float(np.clip(cross.get(p.name, {}).get("equation_error") or v, p.lo, p.hi)))
+                       for p, v in zip(space.params, values))
+    ke = (meta.get("motor") or {}).get("ke")
+    cands = []
+    if train.structure[S_FF_KE] == 0.0:
+        sv = train.structure.copy()
+        sv[S_FF_KE] = math.nan if ke is None else float(ke)
+        cands.append((sv, "u_q carries a term proportional to speed: is a back-EMF feed-forward running? "
+                          "declare it in controller.structure (bemf_feedforward, ../shared/spec/axis-log.md)"))
+    sv = train.structure.copy()
+    sv[S_DELAY] += 1.0
+    cands.append((sv, "the applied voltage lags u_q by more than is declared: declare "
+                      "controller.structure.voltage_delay_s (../shared/spec/axis-log.md)"))
+    best = None
+    for sv, msg in cands:
+        rp = replace(train, structure=sv)
+        v, _, _, _ = _closed_loop(rp, rp, model, start, particles=1, iterations=1, rng=None, callback=None,
+                                  global_search=False)
+        cost = float(np.sum(_residuals(model, rp, v[None, :])[0] ** 2))
+        if cost <= STRUCTURE_GAIN * base_cost and (best is None or cost < best[0]):
+            best = (cost, msg)
+    if best is not None:
+        out.append(f"structure check: {best[1]} (replayed with it, the cost falls to {best[0] / base_cost:.0%})")
+    else:
+        out.append("structure check: no single undeclared structure tried (back-EMF feed-forward, one more sample "
+                   "of voltage delay) explains it; check controller.structure against the drive's configuration "
+                   "(speed estimate, speed-loop rate, integrator clamp, u_max; ../shared/spec/axis-log.md)")
+    return out
+
+
 def _match_closed_loop(log, validate, params, plant, nominal, span, particles, iterations, rng, callback,
                        split, where, global_search, global_window_s, windows=None) -> MatchResult:
     notes: list[str] = []
@@ -613,6 +690,7 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
     ctrl = dict(meta.get("controller") or {})
     i_max = float(ctrl.get("i_max", plant.i_max if plant is not None else math.inf))
     u_max = float(plant.u_max) if plant is not None else math.inf
+    ee = None
     if coeff_plant:
         names = tuple(params or ("a_e", "b_e", "a_m", "b_m"))
         bad = [n for n in names if n not in COEFF_PARAMS]
@@ -622,6 +700,7 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
         base = {k: float(getattr(plant, k)) for k in COEFF_PARAMS}
         base.update({k: float(v) for k, v in nominal.items()})
         model = _Model("coeff", base, names, i_max, u_max, plant.speed_unit)
+        given = dict(base)
     else:
         names = tuple(params or ("J", "B", "R", "L"))
         bad = [n for n in names if n not in PHYSICAL_PARAMS]
@@ -633,6 +712,11 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
             train_log = log.rows(windows.train.start, windows.train.stop)
         base, more = _nominal_physical(train_log, plant, nominal)
         notes += more
+        given = dict(base)
+        ee = _equation_error(train_log, names, notes)
+        if ee is not None:  # the replay starts from the equation-error values (issue 16 part 2)
+            base.update({k: ee.params[k] for k in names if math.isfinite(ee.params.get(k, math.nan))
+                         and ee.params[k] > 0})
         lacking = [k for k in PHYSICAL_PARAMS if k not in base]
         if lacking:
             raise LogFormatError(f"{where}: closed-loop replay needs {', '.join('motor.' + k.lower() if k in ('Kt', 'Ke') else k for k in lacking)}"
@@ -678,6 +762,11 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
     notes += more
     resid = _residuals(model, train, values[None, :])[0]
     ci = _log_intervals(values, jac, resid, names)
+    cl = dict(zip(names, (float(v) for v in values)))
+    matched, ci, methods, cross, disagree = combine(names, cl, ci, ee)
+    if disagree:
+        notes += _structure_check(model, train, space, values, disagree, cross, meta)
+    values = np.array([matched[k] for k in names])
     train_m = _replay_error(model, train, values[None, :], slice(train.skip, None))
     if windows is not None:
         val_m = _replay_error(model, held, values[None, :], slice(held.skip, None))
@@ -689,10 +778,9 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
                      "gap on the rest (replayed from rest over the whole log)")
     else:
         val_m = _replay_error(model, _replay(validate, scale), values[None, :], slice(None))
-    matched = dict(zip(names, (float(v) for v in values)))
     return MatchResult(matched, ci, train_m, val_m, history, 0.0, "closed_loop",
                        model.plant(matched, name="matched"), "speed",
-                       {k: model.base[k] for k in names}, tuple(notes))
+                       {k: given[k] for k in names}, tuple(notes), methods=methods, cross_check=cross)
 
 
 def _match_inverse(log, validate, params, split, extra, rng, callback, particles, iterations,

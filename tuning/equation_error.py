@@ -1,0 +1,397 @@
+"""Equation-error identification: R, L (Ke) from the voltage equation, J, B, offset from the torque balance.
+
+Behavioral matching's first step where the channels allow (issue 16 part 2): these
+equations hold whatever controller ran, so their fit does not depend on knowing (or
+guessing) the drive's loop structure. The closed-loop replay (:mod:`tuning.match`) then
+refines and cross-checks.
+
+Voltage equation (``u_q``, ``i_q`` and motion logged), on the motor side::
+
+    u_app(t) = R i_q(t) + L di_q/dt(t) + Ke w(t)
+
+with the APPLIED voltage ``u_app``: the logged ``u_q[k]`` (before any limit, spec) clipped
+to the declared ``controller.u_max`` and held over ``[t_k + d, t_k + d + h)`` (``d`` the
+declared ``controller.structure.voltage_delay_s``, ``h`` = ``controller.dt``, zero-order
+hold). In the filtered band (f << 1 / h) a value held over that interval is the
+band-limited signal at its middle, ``t_k + d + h / 2`` (error (2 pi f h)^2 / 24 < 1e-3 below
+the cut-off), so the current and position are evaluated there (cubic splines of the
+filtered signals). Band-limited least squares, IDIM practice: ``u_q``, ``i_q``, ``pos`` go
+through the SAME zero-phase filter (:func:`tuning.inverse_model.zero_phase`, cut-off fs / 20);
+the derivatives are those of the filtered splines (consistent with the filtered signals).
+``Ke`` is taken from ``motor.ke``; it is also fitted freely as a check (a note when the two
+disagree beyond the interval). Decimated logs (``h`` shorter than the log's sample time)
+hold single control samples of a voltage that varies within the log interval; the
+aliasing biases L (measured on drivezoo's dev seeds 2027-2029, 3001-3002, 23 decimated
+logs: R -9 % .. +6 %, L -13 % .. +114 %; 2 logs at the control rate: R, L within 0.5 %), so
+there R, L are computed (the replay's start) but not reported (``usable``).
+
+Torque balance (``i_q`` or ``effort`` and motion): ``Kt i_q = J a + B w + offset``, the
+linear fit of :func:`tuning.inverse_model.fit_inverse` (same filter, 5-point derivatives).
+
+Intervals (95 %): heteroskedasticity-and-autocorrelation-consistent (Newey-West) sandwich
+covariance of the least-squares estimate, ``cov = (X'X)^-1 S (X'X)^-1`` with ``S`` the
+Bartlett-weighted sum of the lagged cross-products of the scores ``x_t e_t`` up to
+:data:`HAC_LAGS_PER_CORRELATION` filter correlation lengths (``fs / (2 f_c)`` samples).
+It holds for correlated residuals and for a misspecified model (the least-squares value
+is then the best linear projection, and the sandwich its honest spread) without assuming
+the residual white. A parameter whose interval is wider than
+:data:`NOT_IDENTIFIED_HALF_WIDTH` of its value is "not identified" (None, with a note).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import interpolate, linalg, stats
+
+from twin.errors import DataError, LogFormatError, ParameterError
+from twin.structure import DriveStructure
+from tuning.inverse_model import default_cutoff_hz, fit_inverse, log_column, zero_phase
+
+__all__ = ["EquationErrorFit", "fit_equation_error", "combine", "fit_voltage_equation", "fit_torque_balance",
+           "hac_intervals", "hac_covariance", "Z95", "HAC_LAGS_PER_CORRELATION", "NOT_IDENTIFIED_HALF_WIDTH"]
+
+HAC_LAGS_PER_CORRELATION = 8.0
+"""Newey-West bandwidth in filter correlation lengths ``fs / (2 f_c)`` [-] (80 samples at the
+default f_c = fs / 20). The filtered residual's autocorrelation dies out within ~2 correlation
+lengths when it is noise; a misspecified part (aliasing, a hidden term) follows the
+trajectory for longer, hence 8 (measured coverage in docs/diagnosis.md)."""
+NOT_IDENTIFIED_HALF_WIDTH = 0.5
+"""A 95 % half-width above this share of the value [-] means "not identified" (the log does
+not pin the parameter: reported as None with a note, never as an absurd interval)."""
+BAND_CHECK_RATIO = 2.0
+"""The estimate is repeated with the cut-off divided by this [-]; the shift between the two
+bands widens the interval (a right model gives the same value in every band, so the shift is
+a lower bound of the misspecification bias the sandwich cannot see)."""
+Z95 = float(stats.norm.ppf(0.975))
+"""Two-sided 95 % quantile of the normal distribution [-] (the sandwich's large-sample law)."""
+AGREE_REL = {"R": 0.02, "L": 0.02, "J": 0.02, "B": 0.2}
+"""Replay and equation error agree within these relative differences [-] whatever their
+intervals: the accuracy issue 16 asks of matching (R, L, J 2 %, B 20 %); a smaller
+difference is no sign of a wrong structure (a noise-free log has intervals of 1e-4 %)."""
+KE_CHECK_REL = 0.02
+"""Freely fitted Ke off ``motor.ke`` by more than this share AND beyond its interval: a note [-]."""
+
+
+@dataclass(frozen=True)
+class EquationErrorFit:
+    """Result of :func:`fit_equation_error`.
+
+    Attributes:
+        params: Every value found: ``R`` [ohm], ``L`` [H], ``Ke`` [V s/rad] (the free check
+            fit), ``J`` [kg m^2 or kg], ``B`` [N m s/rad or N s/m], ``offset`` [N m or N].
+        ci95: 95 % HAC interval (lo, hi) per parameter, None when not identified.
+        usable: Names whose value is to be reported (identified, and not biased by design:
+            R, L not on decimated logs).
+        voltage: ``{"rms", "nrmse"}`` of the voltage-equation residual [V] (None without it).
+        residual_u: Voltage-equation residual on the kept samples [V] (None without it).
+        speed_u: Motor speed on those samples [rad/s] (None without it).
+        decimated: The logged u_q is decimated (see the module docstring).
+        notes: What the caller should know.
+    """
+
+    params: dict
+    ci95: dict
+    usable: tuple[str, ...]
+    voltage: dict | None
+    residual_u: np.ndarray | None
+    speed_u: np.ndarray | None
+    decimated: bool
+    notes: tuple[str, ...]
+
+
+def hac_covariance(x: np.ndarray, resid: np.ndarray, lags: int) -> np.ndarray:
+    """Newey-West sandwich covariance ``(X'X)^-1 S (X'X)^-1`` of a least-squares estimate.
+
+    Args:
+        x: Design matrix (or residual Jacobian) [n samples, p parameters].
+        resid: Residual at the estimate [n] (target units).
+        lags: Bartlett bandwidth [samples] (>= 0).
+
+    Returns:
+        Covariance [p, p] in the parameters' units squared (NaN if X'X is singular).
+    """
+    n, p = x.shape
+    g = x * resid[:, None]
+    m = min(int(lags), n - 1)
+    # lagged cross-products sum_t g[t + l] g[t]^T for l = 0..m, all at once by FFT (zero-padded: linear)
+    f = np.fft.rfft(g, 2 * n, axis=0)
+    gam = np.fft.irfft(f[:, :, None] * np.conj(f[:, None, :]), 2 * n, axis=0)[: m + 1]
+    w = 1.0 - np.arange(1, m + 1) / (lags + 1.0)
+    tail = np.tensordot(w, gam[1:], axes=(0, 0))
+    s = gam[0] + tail + tail.T
+    try:
+        bread = linalg.pinvh(x.T @ x)
+    except (linalg.LinAlgError, ValueError):
+        return np.full((p, p), np.nan)
+    return bread @ s @ bread
+
+
+def hac_intervals(x: np.ndarray, resid: np.ndarray, beta: np.ndarray, lags: int,
+                  names: tuple[str, ...] | list[str]) -> dict:
+    """95 % Newey-West sandwich intervals of a linear least-squares fit (module docstring).
+
+    Args:
+        x: Design matrix [n samples, p parameters].
+        resid: Residual at the estimate [n] (target units).
+        beta: Estimate [p].
+        lags: Bartlett bandwidth [samples] (>= 0).
+        names: Parameter names [p].
+
+    Returns:
+        ``{name: (lo, hi)}``; None where the parameter is not identified
+        (half-width > :data:`NOT_IDENTIFIED_HALF_WIDTH` x |value|, or no finite variance).
+    """
+    cov = hac_covariance(x, resid, lags)
+    half = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    out: dict = {}
+    for k, v, h in zip(names, beta, half):
+        ok = np.isfinite(h) and h <= NOT_IDENTIFIED_HALF_WIDTH * abs(v)
+        out[k] = (float(v - h), float(v + h)) if ok else None
+    return out
+
+
+def _lags(dt: float, fc: float) -> int:
+    return int(math.ceil(HAC_LAGS_PER_CORRELATION / (2.0 * fc * dt)))
+
+
+def _declared(meta: dict, where: str) -> tuple[float, float, float | None]:
+    """(hold h [s], voltage delay d [s], u_max [V] or None) of what the log declares."""
+    ctrl = dict(meta.get("controller") or {})
+    try:
+        st = DriveStructure.from_meta(ctrl or None, ctrl.get("dt"))
+    except ParameterError as exc:
+        raise LogFormatError(f"{where}: field {exc}") from None
+    h = ctrl.get("dt")
+    return (None if h is None else float(h)), float(st.voltage_delay_s or 0.0), st.u_max
+
+
+def _voltage_band(log, cutoff_hz: float | None):
+    """R, L (and a free Ke) from the voltage equation in one band (module docstring).
+
+    Args:
+        log: Axis log with ``u_q``, ``i_q`` and ``pos`` or ``vel``.
+        cutoff_hz: Zero-phase filter cut-off [Hz]; default fs / 20.
+
+    Returns:
+        ``(params, ci95, voltage metrics, residual [V], speed [rad/s], decimated, notes)`` or
+        None when the log lacks u_q or i_q.
+
+    Raises:
+        LogFormatError, DataError: unusable log.
+    """
+    where = str(getattr(log, "path", None) or "axis log")
+    u, i = log_column(log, "u_q"), log_column(log, "i_q")
+    if u is None or i is None:
+        return None
+    meta = dict(getattr(log, "meta", None) or {})
+    motor = dict(meta.get("motor") or {})
+    t = np.asarray(log.t, dtype=float)
+    dt = float(np.median(np.diff(t)))
+    fc = default_cutoff_hz(dt) if cutoff_hz is None else float(cutoff_hz)
+    hold, delay, u_max = _declared(meta, where)
+    hold = dt if hold is None else hold
+    decimated = hold < 0.99 * dt
+    ratio = float(meta.get("gear_ratio", 1.0)) if meta.get("side", "motor") == "link" else 1.0
+    pos, vel = log_column(log, "pos"), log_column(log, "vel")
+    if pos is None and vel is None:
+        raise LogFormatError(f"{where}: the voltage equation needs motion ('pos' or 'vel')")
+    if u_max is not None:
+        u = np.clip(u, -u_max, u_max)  # the applied voltage: the logged u_q is before the limit
+    tt = t - t[0]
+    if pos is not None:
+        p_spl = interpolate.CubicSpline(tt, zero_phase(ratio * pos, dt, fc))
+        w_of = lambda x: p_spl(x, 1)  # noqa: E731 - the filtered position's derivative
+    else:
+        v_spl = interpolate.CubicSpline(tt, zero_phase(ratio * vel, dt, fc))
+        w_of = v_spl
+    i_spl = interpolate.CubicSpline(tt, zero_phase(i, dt, fc))
+    uf = zero_phase(u, dt, fc)
+    shift = delay + 0.5 * hold
+    edge = int(math.ceil(2.0 / (fc * dt))) + int(math.ceil(shift / dt)) + 1
+    if t.size <= 2 * edge + 20:
+        raise DataError(f"{where}: {t.size} samples are too few for the voltage equation "
+                        f"(needs > {2 * edge + 20})")
+    k = slice(edge, t.size - edge)
+    ta = tt[k] + shift
+    ii, di, w = i_spl(ta), i_spl(ta, 1), w_of(ta)
+    notes: list[str] = []
+    lags = _lags(dt, fc)
+    x3 = np.column_stack([ii, di, w])
+    b3, *_ = linalg.lstsq(x3, uf[k], lapack_driver="gelsy")
+    ci3 = hac_intervals(x3, uf[k] - x3 @ b3, b3, lags, ("R", "L", "Ke"))
+    if motor.get("ke") is not None:
+        ke = float(motor["ke"])
+        x, y = x3[:, :2], uf[k] - ke * w
+        b, *_ = linalg.lstsq(x, y, lapack_driver="gelsy")
+        resid = y - x @ b
+        params = {"R": float(b[0]), "L": float(b[1]), "Ke": float(b3[2])}
+        ci = {**hac_intervals(x, resid, b, lags, ("R", "L")), "Ke": ci3["Ke"]}
+        lo_hi = ci3["Ke"]
+        if abs(b3[2] / ke - 1.0) > KE_CHECK_REL and (lo_hi is None or not lo_hi[0] <= ke <= lo_hi[1]):
+            notes.append(f"voltage equation: Ke fitted freely is {b3[2]:.4g} V s/rad, motor.ke is {ke:.4g}: "
+                         "u_q carries a speed-proportional term the declared motor does not explain")
+    else:
+        resid = uf[k] - x3 @ b3
+        params = {"R": float(b3[0]), "L": float(b3[1]), "Ke": float(b3[2])}
+        ci = ci3
+        notes.append("motor.ke missing: Ke fitted in the voltage equation")
+    ref = float(np.sqrt(np.mean(uf[k] ** 2)))
+    rms_ = float(np.sqrt(np.mean(resid ** 2)))
+    metrics = {"rms": rms_, "nrmse": rms_ / ref if ref > 0 else None}
+    return params, ci, metrics, resid, w, decimated, notes
+
+
+def _torque_band(log, cutoff_hz: float | None):
+    """J, B, offset from the torque balance (the linear fit of ``fit_inverse``) in one band, HAC intervals.
+
+    Returns:
+        ``(params, ci95)`` with J [kg m^2 or kg], B [N m s/rad or N s/m], offset [N m or N].
+
+    Raises:
+        LogFormatError, DataError: unusable log (no motion, no effort channel, no excitation).
+    """
+    fit = fit_inverse(log, cutoff_hz=cutoff_hz)
+    s = fit.filtered(log)
+    x = np.column_stack([s.acc, s.vel, np.ones_like(s.vel)])
+    beta = np.array([fit.params["J"], fit.params["B"], fit.params["offset"]])
+    resid = s.tau - x @ beta
+    names = ("J", "B", "offset")
+    ci = hac_intervals(x, resid, beta, _lags(s.dt, s.cutoff_hz), names)
+    return dict(zip(names, (float(v) for v in beta))), ci
+
+
+def _widened(ci: dict, a: dict, b: dict) -> dict:
+    """Intervals of band ``a`` widened on both sides by the band-consistency term |a - b|."""
+    out = {}
+    for k, c in ci.items():
+        if c is None or k not in b:
+            out[k] = c
+            continue
+        d = abs(a[k] - b[k])
+        lo, hi = c[0] - d, c[1] + d
+        out[k] = (lo, hi) if 0.5 * (hi - lo) <= NOT_IDENTIFIED_HALF_WIDTH * abs(a[k]) else None
+    return out
+
+
+def _band_pair(log, cutoff_hz: float | None) -> tuple[float | None, float]:
+    t = np.asarray(log.t, dtype=float)
+    fc = default_cutoff_hz(float(np.median(np.diff(t)))) if cutoff_hz is None else float(cutoff_hz)
+    return fc, fc / BAND_CHECK_RATIO
+
+
+def fit_voltage_equation(log, *, cutoff_hz: float | None = None):
+    """R, L (and a free Ke) from the voltage equation (module docstring), band-checked intervals.
+
+    Args:
+        log: Axis log with ``u_q``, ``i_q`` and ``pos`` or ``vel``.
+        cutoff_hz: Zero-phase filter cut-off [Hz]; default fs / 20.
+
+    Returns:
+        ``(params, ci95, voltage metrics, residual [V], speed [rad/s], decimated, notes)`` or
+        None when the log lacks u_q or i_q.
+
+    Raises:
+        LogFormatError, DataError: unusable log.
+    """
+    fc, fc2 = _band_pair(log, cutoff_hz)
+    out = _voltage_band(log, fc)
+    if out is None:
+        return None
+    other = _voltage_band(log, fc2)[0]
+    return (out[0], _widened(out[1], out[0], other), *out[2:])
+
+
+def fit_torque_balance(log, *, cutoff_hz: float | None = None):
+    """J, B, offset from the torque balance (the linear fit of ``fit_inverse``), band-checked HAC intervals.
+
+    Returns:
+        ``(params, ci95)`` with J [kg m^2 or kg], B [N m s/rad or N s/m], offset [N m or N].
+
+    Raises:
+        LogFormatError, DataError: unusable log (no motion, no effort channel, no excitation).
+    """
+    fc, fc2 = _band_pair(log, cutoff_hz)
+    p, ci = _torque_band(log, fc)
+    return p, _widened(ci, p, _torque_band(log, fc2)[0])
+
+
+def fit_equation_error(log, *, cutoff_hz: float | None = None) -> EquationErrorFit:
+    """Everything the log's channels allow by equation error (module docstring).
+
+    Args:
+        log: Axis log (``twin.axislog.AxisLog``).
+        cutoff_hz: Zero-phase filter cut-off [Hz]; default fs / 20.
+
+    Returns:
+        EquationErrorFit (empty ``params`` when the log allows neither equation).
+    """
+    params: dict = {}
+    ci: dict = {}
+    usable: list[str] = []
+    notes: list[str] = []
+    try:
+        p, c = fit_torque_balance(log, cutoff_hz=cutoff_hz)
+        params.update(p)
+        ci.update(c)
+        usable += [k for k in ("J", "B") if c.get(k) is not None]
+    except (LogFormatError, DataError) as exc:
+        notes.append(f"torque balance not usable: {exc}")
+    voltage = resid = speed = None
+    decimated = False
+    try:
+        out = fit_voltage_equation(log, cutoff_hz=cutoff_hz)
+    except (LogFormatError, DataError) as exc:
+        out = None
+        notes.append(f"voltage equation not usable: {exc}")
+    if out is not None:
+        p, c, voltage, resid, speed, decimated, more = out
+        params.update(p)
+        ci.update(c)
+        notes += more
+        if decimated:
+            notes.append("u_q is decimated (one control sample per log sample): the voltage equation's R, L "
+                         "are biased by aliasing, so they only start the closed-loop replay")
+        else:
+            usable += [k for k in ("R", "L") if c.get(k) is not None]
+    for k in ("J", "B", "R", "L"):
+        if k in params and ci.get(k) is None:
+            notes.append(f"equation error: {k} not identified by this log (95 % interval wider than "
+                         f"{NOT_IDENTIFIED_HALF_WIDTH:.0%} of the value)")
+    return EquationErrorFit(params, ci, tuple(usable), voltage, resid, speed, decimated, tuple(notes))
+
+
+def combine(names, replay: dict, replay_ci: dict, ee: EquationErrorFit | None):
+    """Which value is reported per parameter, and where the two methods disagree.
+
+    Rule: a parameter the equation error identifies without a bias by design
+    (``ee.usable``) is reported from it (its fit does not depend on the controller, and its
+    interval is the honest one); every other one from the closed-loop replay. Where both
+    ran, both values and intervals are kept (``cross_check``); they disagree when both
+    intervals exist and do not overlap AND the values differ by more than :data:`AGREE_REL`.
+
+    Args:
+        names: Matched parameter names.
+        replay: Closed-loop values by name (SI).
+        replay_ci: Closed-loop 95 % intervals by name (None = not identified).
+        ee: The equation-error fit (None when it was not possible).
+
+    Returns:
+        ``(values, ci95, methods, cross_check, disagreeing names)``.
+    """
+    values, ci, methods, cross, disagree = {}, {}, {}, {}, []
+    for k in names:
+        own = ee is not None and k in ee.usable
+        values[k] = ee.params[k] if own else replay[k]
+        ci[k] = ee.ci95[k] if own else replay_ci.get(k)
+        methods[k] = "equation_error" if own else "closed_loop"
+        if ee is not None and k in ee.params:
+            a, b = ee.ci95.get(k), replay_ci.get(k)
+            cross[k] = {"equation_error": ee.params[k], "equation_error_ci95": a,
+                        "closed_loop": replay[k], "closed_loop_ci95": b}
+            far = abs(math.log(max(replay[k], 1e-300) / max(ee.params[k], 1e-300))) > AGREE_REL.get(k, 0.02)
+            if own and far and a is not None and b is not None and (a[1] < b[0] or b[1] < a[0]):
+                disagree.append(k)
+    return values, ci, methods, cross, disagree
