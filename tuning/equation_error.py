@@ -111,7 +111,8 @@ def hac_covariance(x: np.ndarray, resid: np.ndarray, lags: int) -> np.ndarray:
         lags: Bartlett bandwidth [samples] (>= 0).
 
     Returns:
-        Covariance [p, p] in the parameters' units squared (NaN if X'X is singular).
+        Covariance [p, p] in the parameters' units squared (inf rows / columns for
+        parameters on directions the data do not see; NaN if X'X cannot be decomposed).
     """
     n, p = x.shape
     g = x * resid[:, None]
@@ -123,10 +124,17 @@ def hac_covariance(x: np.ndarray, resid: np.ndarray, lags: int) -> np.ndarray:
     tail = np.tensordot(w, gam[1:], axes=(0, 0))
     s = gam[0] + tail + tail.T
     try:
-        bread = linalg.pinvh(x.T @ x)
+        ev, vec = linalg.eigh(x.T @ x)
     except (linalg.LinAlgError, ValueError):
         return np.full((p, p), np.nan)
-    return bread @ s @ bread
+    # directions the data do not see (eigenvalue ~0) get infinite variance, not the zero a
+    # pseudo-inverse would give: a parameter with weight on them is not identified
+    null = ev <= 1e-12 * max(float(ev.max()), 1e-300)
+    bread = (vec * np.where(null, 0.0, 1.0 / np.where(null, 1.0, ev))) @ vec.T
+    cov = bread @ s @ bread
+    blind = np.sum(vec[:, null] ** 2, axis=1) > 1e-6
+    cov[blind, :] = cov[:, blind] = np.inf
+    return cov
 
 
 def hac_intervals(x: np.ndarray, resid: np.ndarray, beta: np.ndarray, lags: int,
@@ -368,7 +376,8 @@ def combine(names, replay: dict, replay_ci: dict, ee: EquationErrorFit | None):
 
     Rule: a parameter the equation error identifies without a bias by design
     (``ee.usable``) is reported from it (its fit does not depend on the controller, and its
-    interval is the honest one); every other one from the closed-loop replay. Where both
+    interval is the honest one); every other one from the closed-loop replay, its interval
+    widened to include the (biased) equation-error value where there is one. Where both
     ran, both values and intervals are kept (``cross_check``); they disagree when both
     intervals exist and do not overlap AND the values differ by more than :data:`AGREE_REL`.
 
@@ -386,6 +395,12 @@ def combine(names, replay: dict, replay_ci: dict, ee: EquationErrorFit | None):
         own = ee is not None and k in ee.usable
         values[k] = ee.params[k] if own else replay[k]
         ci[k] = ee.ci95[k] if own else replay_ci.get(k)
+        if not own and ci[k] is not None and ee is not None and ee.params.get(k, 0.0) > 0.0:
+            # two estimates with different unknown biases (the replay's structure, the
+            # decimated voltage equation's aliasing): the honest interval spans both
+            lo, hi = min(ci[k][0], ee.params[k]), max(ci[k][1], ee.params[k])
+            wide = hi / values[k] - 1.0 > NOT_IDENTIFIED_HALF_WIDTH or 1.0 - lo / values[k] > NOT_IDENTIFIED_HALF_WIDTH
+            ci[k] = None if wide else (lo, hi)
         methods[k] = "equation_error" if own else "closed_loop"
         if ee is not None and k in ee.params:
             a, b = ee.ci95.get(k), replay_ci.get(k)

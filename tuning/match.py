@@ -43,11 +43,26 @@ on the same log (when it has i_q and motion). The ``paper`` plants (transfer fun
 Fcn1 = b_e / (s + a_e), Fcn2 = b_m / (s + a_m), speed in rpm) are matched in their own
 coefficients ``a_e, b_e, a_m, b_m``.
 
-Confidence intervals (95 %): from the Jacobian of the final least-squares step,
-``cov = s^2 (Jac^T Jac)^-1 N / N_eff`` in log coordinates, where ``N_eff`` corrects for
-correlated residuals (``N / N_eff`` = integrated autocorrelation time of the residual,
-summed until its autocorrelation first turns negative); ``theta * exp(+- t_{0.975} sd)``
-(so intervals are positive and asymmetric).
+Equation error first (issue 16 part 2, :mod:`tuning.equation_error`): before the replay,
+R, L (Ke as a check) are fitted from the voltage equation and J, B, offset from the torque
+balance where the log's channels allow; the replay starts from those values (they replace
+the nominal ones as the centre of the search bounds and the start of the least squares).
+
+Which value is reported (``MatchResult.methods``): a parameter the equation error
+identifies without a bias by design (``EquationErrorFit.usable``: J, B whenever i_q or
+effort and motion are logged; R, L when u_q is logged at the control rate, not decimated)
+is reported from it, every other from the replay; where both ran, ``cross_check`` keeps
+both. **Structure check**: when both intervals exist, do not overlap and the values differ
+by more than the accuracy asked of matching, a note says so and names the likely undeclared
+structure (``_structure_check``: a back-EMF feed-forward, one more sample of voltage delay,
+each replayed and refitted; the one that halves the replay's cost is named).
+
+Confidence intervals (95 %) of the replay: HAC (Newey-West) sandwich covariance of the
+final least-squares step in log coordinates, ``(Jac'Jac)^-1 S (Jac'Jac)^-1`` with ``S`` the
+Bartlett-weighted lagged score products up to :data:`REPLAY_HAC_TAUS` integrated
+autocorrelation times of the residual (:func:`effective_samples`); ``theta * exp(+- z sd)``
+(positive and asymmetric). Wider than ``NOT_IDENTIFIED_HALF_WIDTH`` of the value (or a
+direction the data do not see): None, "not identified".
 
 Held-out validation: ``validate=`` a second log (replayed with the matched parameters),
 or else a time split: the fit sees the first ``split`` fraction of the samples; the gap is
@@ -68,7 +83,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
-from scipy import linalg, optimize, stats
+from scipy import linalg, optimize
 
 from twin.errors import DataError, LogFormatError, ParameterError
 from twin.kernel import closed_loop_batch, tracking_cost_batch
@@ -79,6 +94,7 @@ from twin.structure import S_DELAY, S_EST_COUNTS, S_FF_KE, TEXTBOOK, DriveStruct
 from tuning.equation_error import (NOT_IDENTIFIED_HALF_WIDTH, Z95, EquationErrorFit, combine, fit_equation_error,
                                    hac_covariance)
 from tuning.inverse_model import fit_inverse
+from tuning.match_result import COEFF_PARAMS, UNITS, MatchResult, save_result
 from tuning.pso import pso
 from tuning.space import Param, ParamSpace
 from tuning.windows import MATCH_RULE, WindowRule, choose_windows, informative_window
@@ -88,7 +104,6 @@ __all__ = ["MatchResult", "match_log", "save_result", "METHODS", "PHYSICAL_PARAM
 
 METHODS = ("auto", "closed_loop", "inverse")
 PHYSICAL_PARAMS = ("J", "B", "R", "L", "Kt", "Ke")
-COEFF_PARAMS = ("a_e", "b_e", "c_emf", "a_m", "b_m", "g_load")
 REPLAY_HAC_TAUS = 4.0
 """Bandwidth of the replay's HAC covariance in integrated autocorrelation times of its
 residual [-] (``tuning.match.effective_samples``): a replay's residual drifts with the
@@ -96,96 +111,6 @@ trajectory, so the sandwich must reach several correlation times (coverage: docs
 STRUCTURE_GAIN = 0.5
 """Structure check: a candidate structure is named when the replay refitted with it leaves
 at most this share of the replay's cost [-] (it halves the gap, far beyond noise)."""
-UNITS = {"J": "kg m^2", "B": "N m s/rad", "R": "ohm", "L": "H", "Kt": "N m/A", "Ke": "V s/rad",
-         "a_e": "1/s", "b_e": "A/(V s)", "c_emf": "A/(s speed)", "a_m": "1/s", "b_m": "speed/(A s)",
-         "g_load": "speed/(N m s)", "offset": "N m"}
-
-
-@dataclass(frozen=True)
-class MatchResult:
-    """Result of :func:`match_log`.
-
-    Attributes:
-        params: Matched values by name (SI; see ``UNITS``; prismatic axes: J = mass
-            [kg], B = viscous coefficient [N s/m]).
-        ci95: 95 % interval (lo, hi) per matched parameter (None if not computable).
-        train: ``{"rms", "nrmse"}`` on the training part (channel: ``channel``).
-        validation: ``{"rms", "nrmse"}`` on the held-out part (None if none was possible).
-        history: Best cost per PSO iteration (the paper's Figure 7; entry 0 = initial swarm).
-        wall_s: Wall time [s].
-        method: ``closed_loop`` or ``inverse``.
-        plant: The matched drive as a ``twin.plants.Plant`` (None if the log lacks what a
-            plant needs, e.g. Kt).
-        channel: Channel of train / validation (``speed`` [rad/s], ``i_q`` [A], ``effort``).
-        nominal: Starting values used (for the matched parameters).
-        notes: What the caller should know.
-        window: The windows a big log was matched and scored on
-            (``tuning.windows.Windows.as_dict``), None when the whole log was used.
-        methods: Per parameter, the method whose value is reported: ``equation_error``,
-            ``closed_loop`` or ``inverse`` (module docstring, "Which value is reported").
-        cross_check: Per parameter the other method's value and interval
-            (``{"equation_error": v, "equation_error_ci95": [lo, hi], "closed_loop": v,
-            "closed_loop_ci95": [lo, hi]}``) where both ran; empty otherwise.
-    """
-
-    params: dict[str, float]
-    ci95: dict[str, tuple[float, float] | None]
-    train: dict
-    validation: dict | None
-    history: tuple[float, ...]
-    wall_s: float
-    method: str
-    plant: Plant | None
-    channel: str
-    nominal: dict[str, float] = field(default_factory=dict)
-    notes: tuple[str, ...] = ()
-    window: dict | None = None
-    methods: dict[str, str] = field(default_factory=dict)
-    cross_check: dict[str, dict] = field(default_factory=dict)
-
-    def as_dict(self, log_path: str | None = None) -> dict:
-        """The ``match/1`` JSON document (no NaN: null, with a note)."""
-        notes = list(self.notes)
-
-        def num(v, what):
-            if v is None:
-                return None
-            v = float(v)
-            if not math.isfinite(v):
-                notes.append(f"{what} is not finite ({v}); written as null")
-                return None
-            return v
-
-        def metrics(d, what):
-            return None if d is None else {k: num(d.get(k), f"{what}.{k}") for k in ("rms", "nrmse")}
-
-        params = {k: num(v, k) for k, v in self.params.items()}
-        if not any(k in params for k in COEFF_PARAMS):  # physical: J, B, R, L always present
-            for k in ("J", "B", "R", "L"):
-                if k not in params:
-                    params[k] = None
-                    notes.append(f"{k} was not identified from this log; written as null")
-        return {
-            "format": "match/1",
-            "params": params,
-            "ci95": {k: (None if v is None else [num(v[0], f"ci95.{k}"), num(v[1], f"ci95.{k}")])
-                     for k, v in self.ci95.items()},
-            "units": {k: UNITS.get(k, "") for k in params},
-            "nominal": {k: num(v, f"nominal.{k}") for k, v in self.nominal.items()},
-            "train": metrics(self.train, "train"),
-            "validation": metrics(self.validation, "validation"),
-            "channel": self.channel,
-            "wall_s": num(self.wall_s, "wall_s"),
-            "method": self.method,
-            "methods": {k: self.methods.get(k, self.method) for k in params if params[k] is not None},
-            "cross_check": {k: {m: (None if v is None else [num(x, f"cross_check.{k}") for x in v]
-                                    if isinstance(v, (tuple, list)) else num(v, f"cross_check.{k}"))
-                                for m, v in d.items()} for k, d in self.cross_check.items()},
-            "history": [num(v, "history") for v in self.history],
-            "log": None if log_path is None else str(log_path),
-            "window": self.window,
-            "notes": notes,
-        }
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -827,24 +752,3 @@ def _match_inverse(log, validate, params, split, extra, rng, callback, particles
             notes.append(f"no matched plant: {exc}")
     return MatchResult(matched, ci, {"rms": fit.rms, "nrmse": fit.nrmse}, val, fit.history, 0.0, "inverse",
                        plant, fit.channel, {}, tuple(notes))
-
-
-def save_result(store, run_id: int | None, result: MatchResult, source: str = "") -> int:
-    """Store a match result as a ``drive`` parameter set; returns its id.
-
-    Args:
-        store: A ``twin.store.Store`` or its URL.
-        run_id: The run the log belongs to (None: not tied to a run).
-        result: The match result.
-        source: Where the log came from (kept in the notes).
-    """
-    if isinstance(store, str):
-        from twin.store import Store
-
-        with Store(store) as s:
-            return save_result(s, run_id, result, source)
-    doc = result.as_dict(source or None)
-    notes = (f"train {doc['train']}, held-out {doc['validation']}, ci95 {doc['ci95']}"
-             + (f", log {source}" if source else ""))
-    return int(store.save_params(run_id, "drive", doc["params"], produced_by=f"servotwin match ({result.method})",
-                                 notes=notes))

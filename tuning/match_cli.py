@@ -1,6 +1,7 @@
 """``servotwin match LOG.csv``: identify the twin's drive parameters from an axis log.
 
-Prints the matched parameters with their 95 % intervals and the train / held-out gap
+Prints the matched parameters with their 95 % intervals, the method that gave each
+(equation error or the closed-loop replay) and the train / held-out gap
 (a table that fits 80 columns; a progress bar while the PSO runs). ``--json OUT`` writes
 ``match/1`` (atomic, no NaN: null + a note), ``--db URL`` stores the result as a
 ``drive`` parameter set of a new ``recorded`` run. Bad logs exit with status 2 (the
@@ -13,6 +14,8 @@ import argparse
 import textwrap
 from pathlib import Path
 
+METHOD_LABELS = {"equation_error": "eq-error", "closed_loop": "replay", "inverse": "inverse"}
+"""How the table names the method that gave each parameter (``MatchResult.methods``)."""
 PRESETS = {"coulomb": "symmetric Coulomb friction Fc sign(v) (inverse way; EMPS-style)"}
 
 
@@ -48,11 +51,13 @@ def _fmt(v) -> str:
 def table(result, log_path: str) -> str:
     """The 80-column result table."""
     lines = [f"servotwin match: {Path(log_path).name} ({result.method}, {result.wall_s:.2f} s)"[:80], "-" * 72]
-    lines.append(f"{'parameter':<22}{'value':>13}  {'95 % interval':<27}{'nominal':>10}")
+    lines.append(f"{'parameter':<14}{'value':>12}  {'95 % interval':<27}{'nominal':>10}  {'method':<9}")
     for k, v in result.params.items():
         ci = result.ci95.get(k)
-        ci_s = "-" if ci is None else f"[{_fmt(ci[0])}, {_fmt(ci[1])}]"
-        lines.append(f"{k[:22]:<22}{_fmt(v):>13}  {ci_s[:27]:<27}{_fmt(result.nominal.get(k)):>10}")
+        ci_s = "not identified" if ci is None else f"[{_fmt(ci[0])}, {_fmt(ci[1])}]"
+        how = METHOD_LABELS.get(result.methods.get(k, result.method), "")
+        lines.append(f"{k[:14]:<14}{_fmt(v):>12}  {ci_s[:27]:<27}{_fmt(result.nominal.get(k)):>10}  {how:<9}")
+    lines.append("method: eq-error = equation error (voltage equation, torque balance); replay = closed loop")
     lines.append("-" * 72)
     unit = {"speed": "rad/s", "i_q": "A"}.get(result.channel, "N m or N")
     for name, m in (("train", result.train), ("held-out", result.validation)):

@@ -88,17 +88,24 @@ def test_in_loop_speed_estimation_is_a_documented_bias():
     assert err["J"] < 0.01 and err["L"] < 0.05 and err["R"] < 0.15 and err["B"] < 0.2, err
 
 
-def test_purely_local_least_squares_fails_from_a_10x_off_start(log):
-    """The point of the global stage: least squares alone from 10x too small a nominal
-    starts in a region where the replay diverges and never leaves it; PSO + LS does not care."""
+def test_local_least_squares_from_10x_off_is_rescued_by_the_equation_error_start(log):
+    """Before issue 16 part 2, least squares alone from 10x too small a nominal started where
+    the replay diverges and stayed there (worst error > 50 %). The replay now starts from the
+    equation-error values (J, B from the torque balance; R, L from the voltage equation, biased
+    on this decimated log but near), which do not depend on the nominal ones."""
     results = {f: match_log(log, nominal={k: v * f for k, v in TRUTH.items()}, rng=np.random.default_rng(1),
                             global_search=False) for f in (10.0, 0.1)}
-    worst = max(max(rel_err(r).values()) for r in results.values())
-    assert worst > 0.5  # at least one start ends more than 50 % off (it stays at the start)
-    assert any(not math.isfinite(r.train["rms"]) or r.train["nrmse"] > 0.1 for r in results.values())
+    for r in results.values():
+        err = rel_err(r)
+        # the issue's bars (R, L, J 2 %, B 20 %): the same as PSO + LS reaches on this log
+        assert err["J"] < 0.02 and err["R"] < 0.02 and err["L"] < 0.02 and err["B"] < 0.2, err
+        assert r.methods["J"] == r.methods["B"] == "equation_error"
+        assert r.methods["R"] == r.methods["L"] == "closed_loop"   # u_q decimated (2 kHz log of a 10 kHz loop)
+        assert r.nominal["R"] == pytest.approx(TRUTH["R"] * (10.0 if r is results[10.0] else 0.1))
     doc = results[0.1].as_dict("x.csv")
-    json.dumps(doc, allow_nan=False)  # inf became null, with a note
-    assert doc["train"]["rms"] is None and any("not finite" in n for n in doc["notes"])
+    json.dumps(doc, allow_nan=False)
+    assert doc["methods"] == {"J": "equation_error", "B": "equation_error", "R": "closed_loop", "L": "closed_loop"}
+    assert set(doc["cross_check"]) == {"J", "B", "R", "L"}
 
 
 def test_paper_plant_matched_coefficients_recovered():
