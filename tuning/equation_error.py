@@ -50,7 +50,7 @@ from twin.errors import DataError, LogFormatError, ParameterError
 from twin.structure import DriveStructure
 from tuning.inverse_model import default_cutoff_hz, fit_inverse, log_column, zero_phase
 
-__all__ = ["EquationErrorFit", "fit_equation_error", "combine", "fit_voltage_equation", "fit_torque_balance",
+__all__ = ["EquationErrorFit", "fit_equation_error", "combine", "interval_voltages", "fit_voltage_equation", "fit_torque_balance",
            "hac_intervals", "hac_covariance", "Z95", "HAC_LAGS_PER_CORRELATION", "NOT_IDENTIFIED_HALF_WIDTH"]
 
 HAC_LAGS_PER_CORRELATION = 8.0
@@ -71,6 +71,13 @@ AGREE_REL = {"R": 0.02, "L": 0.02, "J": 0.02, "B": 0.2}
 """Replay and equation error agree within these relative differences [-] whatever their
 intervals: the accuracy issue 16 asks of matching (R, L, J 2 %, B 20 %); a smaller
 difference is no sign of a wrong structure (a noise-free log has intervals of 1e-4 %)."""
+PI_CONVENTIONS = (0.0, 0.5, 1.0)
+"""Discretizations of the current PI's integrator tried when rebuilding interval voltages
+(forward Euler, trapezoid, backward Euler; axis-log/1 does not declare it): the one with
+the smallest voltage-equation residual is taken [-]."""
+CLAMP_NEAR = 0.98
+"""An interval whose integral part or u_q is within 2 % of a declared clamp / u_max is left
+out of the rebuilt voltage equation (the clamp or an anti-windup may have acted in it) [-]."""
 KE_CHECK_REL = 0.02
 """Freely fitted Ke off ``motor.ke`` by more than this share AND beyond its interval: a note [-]."""
 
@@ -176,6 +183,59 @@ def _declared(meta: dict, where: str) -> tuple[float, float, float | None]:
     return (None if h is None else float(h)), float(st.voltage_delay_s or 0.0), st.u_max
 
 
+def interval_voltages(log, u: np.ndarray, i: np.ndarray, hold: float, dt: float) -> list | None:
+    """Mean applied voltage over each log interval, rebuilt from the logged current loop (decimated logs).
+
+    The drive's current PI (``controller.current`` kp, ki, integer order) gives, at each
+    logged sample k, its integral part ``I[k] = u_q[k] - kp e[k] - ff[k]`` (``e = i_q_ref -
+    i_q``, ``ff`` the declared back-EMF feed-forward ``ke`` x the logged speed), and the
+    integrator's change over the interval is ``ki h`` times the sum of the errors of its
+    ``N = dt / hold`` control samples, whatever the reference did in between. So the mean of
+    the N applied commands is, with the PI's discretization (``c`` = 0 forward, 1/2
+    trapezoid, 1 backward Euler: which error samples the integrator sums)::
+
+        V[k] = kp dI / (N ki h) + c kp (e[k] - e[k+1]) / N + I[k] + ff[k] + (N - 1) / (2 N) (dI + dff)
+
+    (the last term: the integral part and the feed-forward taken linear within the
+    interval). Measured on drivezoo's dev seeds (26 logs): R -3.5 .. +9.5 %, L -6.8 .. +5.3 %
+    with c = 1 against L -13 .. +114 % from the decimated samples.
+
+    Returns:
+        ``[(c, V [V] per interval, ...)]`` for c in :data:`PI_CONVENTIONS`, and the mask of
+        intervals a declared integrator clamp or ``u_max`` may have touched
+        (``(candidates, bad)``), or None when the log lacks ``i_q_ref`` or an integer-order PI.
+    """
+    meta = dict(getattr(log, "meta", None) or {})
+    ctrl = dict(meta.get("controller") or {})
+    cur = ctrl.get("current") or {}
+    iref = log_column(log, "i_q_ref")
+    kp, ki = cur.get("kp"), cur.get("ki")
+    if iref is None or kp is None or not ki or float(cur.get("lambda", 1.0)) != 1.0:
+        return None
+    kp, ki = float(kp), float(ki)
+    st = DriveStructure.from_meta(ctrl, hold)
+    n_ctl = dt / hold
+    e = iref - i
+    ff = np.zeros_like(u)
+    if st.bemf_feedforward:
+        speed = log_column(log, "vel")
+        if speed is None:
+            speed = np.gradient(log_column(log, "pos"), dt)
+        ff = float((meta.get("motor") or {}).get("ke", 0.0)) * speed
+    integ = u - kp * e - ff
+    d_i, d_ff = np.diff(integ), np.diff(ff)
+    base = kp * d_i / (n_ctl * ki * hold) + integ[:-1] + ff[:-1] + (n_ctl - 1) / (2 * n_ctl) * (d_i + d_ff)
+    step = kp * (e[:-1] - e[1:]) / n_ctl
+    bad = np.zeros(u.size, dtype=bool)
+    if st.current_integrator_limit_v is not None:
+        bad |= np.abs(integ) >= CLAMP_NEAR * st.current_integrator_limit_v
+    if st.u_max is not None:
+        bad |= np.abs(u) >= CLAMP_NEAR * st.u_max
+    bad = bad | np.r_[bad[1:], False]
+    cands = [(c, np.r_[base + c * step, base[-1] + c * step[-1]]) for c in PI_CONVENTIONS]
+    return cands, bad
+
+
 def _voltage_band(log, cutoff_hz: float | None):
     """R, L (and a free Ke) from the voltage equation in one band (module docstring).
 
@@ -185,7 +245,7 @@ def _voltage_band(log, cutoff_hz: float | None):
 
     Returns:
         ``(params, ci95, voltage metrics, residual [V], speed [rad/s], decimated, notes)`` or
-        None when the log lacks u_q or i_q.
+        None when the log lacks u_q or i_q (``decimated``: biased by aliasing, not rebuilt).
 
     Raises:
         LogFormatError, DataError: unusable log.
@@ -206,47 +266,63 @@ def _voltage_band(log, cutoff_hz: float | None):
     pos, vel = log_column(log, "pos"), log_column(log, "vel")
     if pos is None and vel is None:
         raise LogFormatError(f"{where}: the voltage equation needs motion ('pos' or 'vel')")
-    if u_max is not None:
-        u = np.clip(u, -u_max, u_max)  # the applied voltage: the logged u_q is before the limit
+    notes: list[str] = []
+    bad = np.zeros(u.size, dtype=bool)
+    cands = [(None, np.clip(u, -u_max, u_max) if u_max is not None else u)]  # applied: u_q is before the limit
+    rebuilt = interval_voltages(log, u, i, hold, dt) if decimated else None
+    if rebuilt is not None:
+        cands, bad = rebuilt
+        hold, decimated = dt, False
     tt = t - t[0]
     if pos is not None:
         p_spl = interpolate.CubicSpline(tt, zero_phase(ratio * pos, dt, fc))
         w_of = lambda x: p_spl(x, 1)  # noqa: E731 - the filtered position's derivative
     else:
-        v_spl = interpolate.CubicSpline(tt, zero_phase(ratio * vel, dt, fc))
-        w_of = v_spl
+        w_of = interpolate.CubicSpline(tt, zero_phase(ratio * vel, dt, fc))
     i_spl = interpolate.CubicSpline(tt, zero_phase(i, dt, fc))
-    uf = zero_phase(u, dt, fc)
     shift = delay + 0.5 * hold
     edge = int(math.ceil(2.0 / (fc * dt))) + int(math.ceil(shift / dt)) + 1
     if t.size <= 2 * edge + 20:
         raise DataError(f"{where}: {t.size} samples are too few for the voltage equation "
                         f"(needs > {2 * edge + 20})")
-    k = slice(edge, t.size - edge)
-    ta = tt[k] + shift
+    rows = np.arange(edge, t.size - edge)
+    if bad.any():  # drop rows whose filter window reaches a clamped / limited interval
+        near = np.convolve(bad.astype(float), np.ones(2 * edge + 1), mode="same") > 0
+        rows = rows[~near[rows]]
+        notes.append(f"voltage equation: {int(bad.sum())} intervals at the declared integrator clamp or u_max "
+                     "left out with their filter neighbourhood")
+        if rows.size < 20 * edge:
+            return None
+    ta = tt[rows] + shift
     ii, di, w = i_spl(ta), i_spl(ta, 1), w_of(ta)
-    notes: list[str] = []
-    lags = _lags(dt, fc)
-    x3 = np.column_stack([ii, di, w])
-    b3, *_ = linalg.lstsq(x3, uf[k], lapack_driver="gelsy")
-    ci3 = hac_intervals(x3, uf[k] - x3 @ b3, b3, lags, ("R", "L", "Ke"))
-    if motor.get("ke") is not None:
-        ke = float(motor["ke"])
-        x, y = x3[:, :2], uf[k] - ke * w
+    ke = None if motor.get("ke") is None else float(motor["ke"])
+    best = None
+    for c, volt in cands:
+        uf = zero_phase(volt, dt, fc)[rows]
+        x = np.column_stack([ii, di] if ke is not None else [ii, di, w])
+        y = uf - ke * w if ke is not None else uf
         b, *_ = linalg.lstsq(x, y, lapack_driver="gelsy")
-        resid = y - x @ b
-        params = {"R": float(b[0]), "L": float(b[1]), "Ke": float(b3[2])}
-        ci = {**hac_intervals(x, resid, b, lags, ("R", "L")), "Ke": ci3["Ke"]}
-        lo_hi = ci3["Ke"]
-        if abs(b3[2] / ke - 1.0) > KE_CHECK_REL and (lo_hi is None or not lo_hi[0] <= ke <= lo_hi[1]):
-            notes.append(f"voltage equation: Ke fitted freely is {b3[2]:.4g} V s/rad, motor.ke is {ke:.4g}: "
-                         "u_q carries a speed-proportional term the declared motor does not explain")
-    else:
-        resid = uf[k] - x3 @ b3
-        params = {"R": float(b3[0]), "L": float(b3[1]), "Ke": float(b3[2])}
-        ci = ci3
+        r = y - x @ b
+        if best is None or float(r @ r) < best[0]:
+            best = (float(r @ r), c, uf, x, y, b, r)
+    _, c, uf, x, y, b, resid = best
+    if c is not None:
+        notes.append(f"u_q decimated: the voltage equation uses the mean voltage of each log interval rebuilt "
+                     f"from the logged current loop (PI discretization c = {c:g}, the best fitting)")
+    lags = _lags(dt, fc)
+    names = ("R", "L") if ke is not None else ("R", "L", "Ke")
+    ci = hac_intervals(x, resid, b, lags, names)
+    params = dict(zip(names, (float(v) for v in b)))
+    x3 = np.column_stack([ii, di, w])  # the free-Ke check
+    b3, *_ = linalg.lstsq(x3, uf, lapack_driver="gelsy")
+    ci3 = hac_intervals(x3, uf - x3 @ b3, b3, lags, ("R", "L", "Ke"))
+    params["Ke"], ci["Ke"] = float(b3[2]), ci3["Ke"]
+    if ke is None:
         notes.append("motor.ke missing: Ke fitted in the voltage equation")
-    ref = float(np.sqrt(np.mean(uf[k] ** 2)))
+    elif abs(b3[2] / ke - 1.0) > KE_CHECK_REL and (ci3["Ke"] is None or not ci3["Ke"][0] <= ke <= ci3["Ke"][1]):
+        notes.append(f"voltage equation: Ke fitted freely is {b3[2]:.4g} V s/rad, motor.ke is {ke:.4g}: "
+                     "u_q carries a speed-proportional term the declared motor does not explain")
+    ref = float(np.sqrt(np.mean(uf ** 2)))
     rms_ = float(np.sqrt(np.mean(resid ** 2)))
     metrics = {"rms": rms_, "nrmse": rms_ / ref if ref > 0 else None}
     return params, ci, metrics, resid, w, decimated, notes
