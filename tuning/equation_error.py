@@ -452,8 +452,7 @@ def combine(names, replay: dict, replay_ci: dict, ee: EquationErrorFit | None):
 
     Rule: a parameter the equation error identifies without a bias by design
     (``ee.usable``) is reported from it (its fit does not depend on the controller, and its
-    interval is the honest one); every other one from the closed-loop replay, its interval
-    widened to include the (biased) equation-error value where there is one. Where both
+    interval is the honest one); every other one from the closed-loop replay. Where both
     ran, both values and intervals are kept (``cross_check``); they disagree when both
     intervals exist and do not overlap AND the values differ by more than :data:`AGREE_REL`.
 
@@ -471,12 +470,6 @@ def combine(names, replay: dict, replay_ci: dict, ee: EquationErrorFit | None):
         own = ee is not None and k in ee.usable
         values[k] = ee.params[k] if own else replay[k]
         ci[k] = ee.ci95[k] if own else replay_ci.get(k)
-        if not own and ci[k] is not None and ee is not None and ee.params.get(k, 0.0) > 0.0:
-            # two estimates with different unknown biases (the replay's structure, the
-            # decimated voltage equation's aliasing): the honest interval spans both
-            lo, hi = min(ci[k][0], ee.params[k]), max(ci[k][1], ee.params[k])
-            wide = hi / values[k] - 1.0 > NOT_IDENTIFIED_HALF_WIDTH or 1.0 - lo / values[k] > NOT_IDENTIFIED_HALF_WIDTH
-            ci[k] = None if wide else (lo, hi)
         methods[k] = "equation_error" if own else "closed_loop"
         if ee is not None and k in ee.params:
             a, b = ee.ci95.get(k), replay_ci.get(k)

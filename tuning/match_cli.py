@@ -57,7 +57,7 @@ def table(result, log_path: str) -> str:
         ci_s = "not identified" if ci is None else f"[{_fmt(ci[0])}, {_fmt(ci[1])}]"
         how = METHOD_LABELS.get(result.methods.get(k, result.method), "")
         lines.append(f"{k[:14]:<14}{_fmt(v):>12}  {ci_s[:27]:<27}{_fmt(result.nominal.get(k)):>10}  {how:<9}")
-    lines.append("method: eq-error = equation error (voltage equation, torque balance); replay = closed loop")
+    lines.append("method: eq-error = equation error, replay = closed-loop replay")
     lines.append("-" * 72)
     unit = {"speed": "rad/s", "i_q": "A"}.get(result.channel, "N m or N")
     for name, m in (("train", result.train), ("held-out", result.validation)):
