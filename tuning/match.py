@@ -413,7 +413,7 @@ def _closed_loop(train: _Replay, window: _Replay, model: _Model, space: ParamSpa
     else:  # purely local: least squares from the nominal values (the baseline the PSO beats)
         history = ()
         z0 = np.log(np.array([p.value for p in space.params]))
-        notes.append("global stage skipped: least squares from the nominal values only")
+        notes.append("global stage skipped: least squares from the start values only")
     lo = np.log(space.physical_matrix(space.lo[None, :])[0])
     hi = np.log(space.physical_matrix(space.hi[None, :])[0])
     h = 1e-6
@@ -681,6 +681,10 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
             window = replace(_replay(log.rows(wg.lead_start, wg.stop), scale), skip=wg.lead)
         elif 20 <= rows < train.speed.size:
             window = train.truncated(rows)
+    if global_search and ee is not None and all(k in ee.usable for k in names):
+        global_search = False  # the equation error pins every parameter: the replay only refines
+        notes.append("every parameter identified by equation error: the replay refines from there "
+                     "(least squares, no global stage)")
     values, jac, history, more = _closed_loop(train, window, model, space, particles=particles,
                                               iterations=iterations, rng=rng, callback=callback,
                                               global_search=global_search)
