@@ -75,9 +75,12 @@ PI_CONVENTIONS = (0.0, 0.5, 1.0)
 """Discretizations of the current PI's integrator tried when rebuilding interval voltages
 (forward Euler, trapezoid, backward Euler; axis-log/1 does not declare it): the one with
 the smallest voltage-equation residual is taken [-]."""
-CLAMP_NEAR = 0.98
-"""An interval whose integral part or u_q is within 2 % of a declared clamp / u_max is left
-out of the rebuilt voltage equation (the clamp or an anti-windup may have acted in it) [-]."""
+CLAMP_NEAR = 0.90
+"""An interval whose integral part or u_q at a logged sample is within 10 % of a declared
+clamp / u_max is left out of the rebuilt voltage equation [-]: the log sees one command in
+N, so a command that close may have crossed the limit between samples (where the clamp or an
+anti-windup acted). Measured on drivezoo dev logs: 0.98 -> 0.90 moved one log's R from
++2.8 % to 0.0 % and changed no other beyond 0.4 %."""
 KE_CHECK_REL = 0.02
 """Freely fitted Ke off ``motor.ke`` by more than this share AND beyond its interval: a note [-]."""
 
@@ -197,7 +200,8 @@ def interval_voltages(log, u: np.ndarray, i: np.ndarray, hold: float, dt: float)
         V[k] = kp dI / (N ki h) + c kp (e[k] - e[k+1]) / N + I[k] + ff[k] + (N - 1) / (2 N) (dI + dff)
 
     (the last term: the integral part and the feed-forward taken linear within the
-    interval). Measured on drivezoo's dev seeds (26 logs): R -3.5 .. +9.5 %, L -6.8 .. +5.3 %
+    interval; the feed-forward constant, ``dff = 0``, when the declared speed loop runs no
+    faster than the log: its held estimate then changes only at the log's samples). Measured on drivezoo's dev seeds (26 logs): R -3.5 .. +9.5 %, L -6.8 .. +5.3 %
     with c = 1 against L -13 .. +114 % from the decimated samples.
 
     Returns:
@@ -224,6 +228,8 @@ def interval_voltages(log, u: np.ndarray, i: np.ndarray, hold: float, dt: float)
         ff = float((meta.get("motor") or {}).get("ke", 0.0)) * speed
     integ = u - kp * e - ff
     d_i, d_ff = np.diff(integ), np.diff(ff)
+    if (st.speed_loop_dt or hold) >= 0.99 * dt:
+        d_ff = np.zeros_like(d_ff)  # a speed loop no faster than the log holds ff over each interval
     base = kp * d_i / (n_ctl * ki * hold) + integ[:-1] + ff[:-1] + (n_ctl - 1) / (2 * n_ctl) * (d_i + d_ff)
     step = kp * (e[:-1] - e[1:]) / n_ctl
     bad = np.zeros(u.size, dtype=bool)
