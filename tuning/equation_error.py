@@ -453,12 +453,22 @@ def fit_equation_error(log, *, cutoff_hz: float | None = None) -> EquationErrorF
     return EquationErrorFit(params, ci, tuple(usable), voltage, resid, speed, decimated, tuple(notes))
 
 
+def _width(ci, v: float) -> float:
+    """Relative width of a 95 % interval [-] (inf when not identified)."""
+    return math.inf if ci is None or not v else (ci[1] - ci[0]) / abs(v)
+
+
 def combine(names, replay: dict, replay_ci: dict, ee: EquationErrorFit | None):
     """Which value is reported per parameter, and where the two methods disagree.
 
     Rule: a parameter the equation error identifies without a bias by design
     (``ee.usable``) is reported from it (its fit does not depend on the controller, and its
-    interval is the honest one); every other one from the closed-loop replay. Where both
+    interval is the honest one) unless the replay's interval is narrower (relative width):
+    regressor noise (a coarse encoder differentiated twice, current noise) widens the
+    band-checked equation-error interval where it biases the estimate, and the replay, which
+    differentiates nothing, is then the better one (measured on the own benchmark: J -21 %,
+    L -39 % by equation error on a 14-bit encoder log at 8 kHz). Every other parameter comes
+    from the closed-loop replay. Where both
     ran, both values and intervals are kept (``cross_check``); they disagree when both
     intervals exist and do not overlap AND the values differ by more than :data:`AGREE_REL`.
 
@@ -473,7 +483,8 @@ def combine(names, replay: dict, replay_ci: dict, ee: EquationErrorFit | None):
     """
     values, ci, methods, cross, disagree = {}, {}, {}, {}, []
     for k in names:
-        own = ee is not None and k in ee.usable
+        own = ee is not None and k in ee.usable and _width(ee.ci95.get(k), ee.params[k]) <= _width(
+            replay_ci.get(k), replay[k])
         values[k] = ee.params[k] if own else replay[k]
         ci[k] = ee.ci95[k] if own else replay_ci.get(k)
         methods[k] = "equation_error" if own else "closed_loop"

@@ -99,12 +99,14 @@ def test_local_least_squares_from_10x_off_is_rescued_by_the_equation_error_start
         err = rel_err(r)
         # the bars (R, L, J 2 %, B 20 %): the same as PSO + LS reaches on this log
         assert err["J"] < 0.02 and err["R"] < 0.02 and err["L"] < 0.02 and err["B"] < 0.2, err
-        assert r.methods["J"] == r.methods["B"] == "equation_error"
-        assert r.methods["R"] == r.methods["L"] == "closed_loop"   # u_q decimated (2 kHz log of a 10 kHz loop)
+        # J, B: whichever of torque balance / replay has the narrower interval; R, L: the replay
+        # (u_q decimated, 2 kHz log of a 10 kHz loop, and no i_q_ref to rebuild the interval means)
+        assert {r.methods["J"], r.methods["B"]} <= {"equation_error", "closed_loop"}
+        assert r.methods["R"] == r.methods["L"] == "closed_loop"
         assert r.nominal["R"] == pytest.approx(TRUTH["R"] * (10.0 if r is results[10.0] else 0.1))
     doc = results[0.1].as_dict("x.csv")
     json.dumps(doc, allow_nan=False)
-    assert doc["methods"] == {"J": "equation_error", "B": "equation_error", "R": "closed_loop", "L": "closed_loop"}
+    assert set(doc["methods"]) == {"J", "B", "R", "L"} and doc["methods"]["R"] == "closed_loop"
     assert set(doc["cross_check"]) == {"J", "B", "R", "L"}
 
 
