@@ -40,6 +40,7 @@ the residual white. A parameter whose interval is wider than
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -343,6 +344,8 @@ def _torque_band(log, cutoff_hz: float | None):
     Raises:
         LogFormatError, DataError: unusable log (no motion, no effort channel, no excitation).
     """
+    if "u_q" in log.columns:  # the torque balance needs no voltage: skip the inverse model's electrics
+        log = dataclasses.replace(log, columns={k: v for k, v in log.columns.items() if k != "u_q"})
     fit = fit_inverse(log, cutoff_hz=cutoff_hz)
     s = fit.filtered(log)
     x = np.column_stack([s.acc, s.vel, np.ones_like(s.vel)])
@@ -388,8 +391,8 @@ def fit_voltage_equation(log, *, cutoff_hz: float | None = None):
     """
     fc, fc2 = _band_pair(log, cutoff_hz)
     out = _voltage_band(log, fc)
-    if out is None:
-        return None
+    if out is None or out[5]:  # decimated, not rebuilt: a start value only, no band check needed
+        return out
     other = _voltage_band(log, fc2)[0]
     return (out[0], _widened(out[1], out[0], other), *out[2:])
 
