@@ -34,7 +34,10 @@ Bartlett-weighted sum of the lagged cross-products of the scores ``x_t e_t`` up 
 :data:`HAC_LAGS_PER_CORRELATION` filter correlation lengths (``fs / (2 f_c)`` samples).
 It holds for correlated residuals and for a misspecified model (the least-squares value
 is then the best linear projection, and the sandwich its honest spread) without assuming
-the residual white. A parameter whose interval is wider than
+the residual white. Two consistency terms widen it on both sides: the shift of the estimate
+when the cut-off is halved (:data:`BAND_CHECK_RATIO`) and the largest shift when either half
+of the log is fitted alone; a right model gives the same value in every band and on every
+part, so these shifts bound the bias from below (measured coverage in docs/diagnosis.md). A parameter whose interval is wider than
 :data:`NOT_IDENTIFIED_HALF_WIDTH` of its value is "not identified" (None, with a note).
 """
 
@@ -393,8 +396,11 @@ def fit_voltage_equation(log, *, cutoff_hz: float | None = None):
     out = _voltage_band(log, fc)
     if out is None or out[5]:  # decimated, not rebuilt: a start value only, no band check needed
         return out
-    other = _voltage_band(log, fc2)[0]
-    return (out[0], _widened(out[1], out[0], other), *out[2:])
+    other = _voltage_band(log, fc2)
+    if other is None:  # the lower band has too few rows left (clamped intervals): no check, no claim
+        return (out[0], {k: None for k in out[1]}, *out[2:-1],
+                out[-1] + ["voltage equation: too few unclamped rows for the band check; R, L not identified"])
+    return (out[0], _widened(out[1], out[0], other[0]), *out[2:])
 
 
 def fit_torque_balance(log, *, cutoff_hz: float | None = None):
@@ -409,6 +415,32 @@ def fit_torque_balance(log, *, cutoff_hz: float | None = None):
     fc, fc2 = _band_pair(log, cutoff_hz)
     p, ci = _torque_band(log, fc)
     return p, _widened(ci, p, _torque_band(log, fc2)[0])
+
+
+def _split_checked(log, cutoff_hz: float | None, params: dict, ci: dict, notes: list[str]) -> dict:
+    """Intervals widened by the split-half term: the largest shift of each estimate when it is
+    fitted on either half of the log alone (a right model gives the same value on both halves;
+    a bias that depends on what the drive did, e.g. clamped or saturated stretches, does not)."""
+    try:
+        halves = []
+        for h in log.split(0.5):
+            v = dict(_torque_band(h, cutoff_hz)[0])
+            out = _voltage_band(h, cutoff_hz)
+            if out is not None:
+                v.update(out[0])
+            halves.append(v)
+    except (LogFormatError, DataError, ParameterError) as exc:
+        notes.append(f"equation error: no split-half check ({exc})")
+        return ci
+    out = {}
+    for k, c in ci.items():
+        if c is None or not all(k in h for h in halves):
+            out[k] = c
+            continue
+        d = max(abs(h[k] - params[k]) for h in halves)
+        lo, hi = c[0] - d, c[1] + d
+        out[k] = (lo, hi) if 0.5 * (hi - lo) <= NOT_IDENTIFIED_HALF_WIDTH * abs(params[k]) else None
+    return out
 
 
 def fit_equation_error(log, *, cutoff_hz: float | None = None) -> EquationErrorFit:
@@ -449,6 +481,8 @@ def fit_equation_error(log, *, cutoff_hz: float | None = None) -> EquationErrorF
                          "are biased by aliasing, so they only start the closed-loop replay")
         else:
             usable += [k for k in ("R", "L") if c.get(k) is not None]
+    ci = _split_checked(log, cutoff_hz, params, ci, notes)
+    usable = [k for k in usable if ci.get(k) is not None]
     for k in ("J", "B", "R", "L"):
         if k in params and ci.get(k) is None:
             notes.append(f"equation error: {k} not identified by this log (95 % interval wider than "

@@ -160,3 +160,4 @@ def test_structure_check_names_an_undeclared_back_emf_feedforward(tmp_path):
     removed = match_log(plain, **kw)
     named = " ".join(n for n in removed.notes if n.startswith("structure check"))
     assert "back-EMF feed-forward" in named and "controller.structure" in named, removed.notes
+
