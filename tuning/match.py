@@ -43,11 +43,26 @@ on the same log (when it has i_q and motion). The ``paper`` plants (transfer fun
 Fcn1 = b_e / (s + a_e), Fcn2 = b_m / (s + a_m), speed in rpm) are matched in their own
 coefficients ``a_e, b_e, a_m, b_m``.
 
-Confidence intervals (95 %): from the Jacobian of the final least-squares step,
-``cov = s^2 (Jac^T Jac)^-1 N / N_eff`` in log coordinates, where ``N_eff`` corrects for
-correlated residuals (``N / N_eff`` = integrated autocorrelation time of the residual,
-summed until its autocorrelation first turns negative); ``theta * exp(+- t_{0.975} sd)``
-(so intervals are positive and asymmetric).
+Equation error first (issue 16 part 2, :mod:`tuning.equation_error`): before the replay,
+R, L (Ke as a check) are fitted from the voltage equation and J, B, offset from the torque
+balance where the log's channels allow; the replay starts from those values (they replace
+the nominal ones as the centre of the search bounds and the start of the least squares).
+
+Which value is reported (``MatchResult.methods``): a parameter the equation error
+identifies without a bias by design (``EquationErrorFit.usable``: J, B whenever i_q or
+effort and motion are logged; R, L when u_q is logged at the control rate, not decimated)
+is reported from it, every other from the replay; where both ran, ``cross_check`` keeps
+both. **Structure check**: when both intervals exist, do not overlap and the values differ
+by more than the accuracy asked of matching, a note says so and names the likely undeclared
+structure (``_structure_check``: a back-EMF feed-forward, one more sample of voltage delay,
+each replayed and refitted; the one that halves the replay's cost is named).
+
+Confidence intervals (95 %) of the replay: HAC (Newey-West) sandwich covariance of the
+final least-squares step in log coordinates, ``(Jac'Jac)^-1 S (Jac'Jac)^-1`` with ``S`` the
+Bartlett-weighted lagged score products up to :data:`REPLAY_HAC_TAUS` integrated
+autocorrelation times of the residual (:func:`effective_samples`); ``theta * exp(+- z sd)``
+(positive and asymmetric). Wider than ``NOT_IDENTIFIED_HALF_WIDTH`` of the value (or a
+direction the data do not see): None, "not identified".
 
 Held-out validation: ``validate=`` a second log (replayed with the matched parameters),
 or else a time split: the fit sees the first ``split`` fraction of the samples; the gap is
@@ -68,15 +83,18 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
-from scipy import linalg, optimize, stats
+from scipy import linalg, optimize
 
 from twin.errors import DataError, LogFormatError, ParameterError
 from twin.kernel import closed_loop_batch, tracking_cost_batch
 from twin.metrics import rms
 from twin.params import CascadeGains, FOPIGains, MotorParams
 from twin.plants import Plant, get_plant
-from twin.structure import S_EST_COUNTS, TEXTBOOK, DriveStructure
+from twin.structure import S_DELAY, S_EST_COUNTS, S_FF_KE, TEXTBOOK, DriveStructure
+from tuning.equation_error import (NOT_IDENTIFIED_HALF_WIDTH, Z95, EquationErrorFit, combine, fit_equation_error,
+                                   hac_covariance)
 from tuning.inverse_model import fit_inverse
+from tuning.match_result import COEFF_PARAMS, UNITS, MatchResult, save_result
 from tuning.pso import pso
 from tuning.space import Param, ParamSpace
 from tuning.windows import MATCH_RULE, WindowRule, choose_windows, informative_window
@@ -86,86 +104,13 @@ __all__ = ["MatchResult", "match_log", "save_result", "METHODS", "PHYSICAL_PARAM
 
 METHODS = ("auto", "closed_loop", "inverse")
 PHYSICAL_PARAMS = ("J", "B", "R", "L", "Kt", "Ke")
-COEFF_PARAMS = ("a_e", "b_e", "c_emf", "a_m", "b_m", "g_load")
-UNITS = {"J": "kg m^2", "B": "N m s/rad", "R": "ohm", "L": "H", "Kt": "N m/A", "Ke": "V s/rad",
-         "a_e": "1/s", "b_e": "A/(V s)", "c_emf": "A/(s speed)", "a_m": "1/s", "b_m": "speed/(A s)",
-         "g_load": "speed/(N m s)", "offset": "N m"}
-
-
-@dataclass(frozen=True)
-class MatchResult:
-    """Result of :func:`match_log`.
-
-    Attributes:
-        params: Matched values by name (SI; see ``UNITS``; prismatic axes: J = mass
-            [kg], B = viscous coefficient [N s/m]).
-        ci95: 95 % interval (lo, hi) per matched parameter (None if not computable).
-        train: ``{"rms", "nrmse"}`` on the training part (channel: ``channel``).
-        validation: ``{"rms", "nrmse"}`` on the held-out part (None if none was possible).
-        history: Best cost per PSO iteration (the paper's Figure 7; entry 0 = initial swarm).
-        wall_s: Wall time [s].
-        method: ``closed_loop`` or ``inverse``.
-        plant: The matched drive as a ``twin.plants.Plant`` (None if the log lacks what a
-            plant needs, e.g. Kt).
-        channel: Channel of train / validation (``speed`` [rad/s], ``i_q`` [A], ``effort``).
-        nominal: Starting values used (for the matched parameters).
-        notes: What the caller should know.
-        window: The windows a big log was matched and scored on
-            (``tuning.windows.Windows.as_dict``), None when the whole log was used.
-    """
-
-    params: dict[str, float]
-    ci95: dict[str, tuple[float, float] | None]
-    train: dict
-    validation: dict | None
-    history: tuple[float, ...]
-    wall_s: float
-    method: str
-    plant: Plant | None
-    channel: str
-    nominal: dict[str, float] = field(default_factory=dict)
-    notes: tuple[str, ...] = ()
-    window: dict | None = None
-
-    def as_dict(self, log_path: str | None = None) -> dict:
-        """The ``match/1`` JSON document (no NaN: null, with a note)."""
-        notes = list(self.notes)
-
-        def num(v, what):
-            if v is None:
-                return None
-            v = float(v)
-            if not math.isfinite(v):
-                notes.append(f"{what} is not finite ({v}); written as null")
-                return None
-            return v
-
-        def metrics(d, what):
-            return None if d is None else {k: num(d.get(k), f"{what}.{k}") for k in ("rms", "nrmse")}
-
-        params = {k: num(v, k) for k, v in self.params.items()}
-        if not any(k in params for k in COEFF_PARAMS):  # physical: J, B, R, L always present
-            for k in ("J", "B", "R", "L"):
-                if k not in params:
-                    params[k] = None
-                    notes.append(f"{k} was not identified from this log; written as null")
-        return {
-            "format": "match/1",
-            "params": params,
-            "ci95": {k: (None if v is None else [num(v[0], f"ci95.{k}"), num(v[1], f"ci95.{k}")])
-                     for k, v in self.ci95.items()},
-            "units": {k: UNITS.get(k, "") for k in params},
-            "nominal": {k: num(v, f"nominal.{k}") for k, v in self.nominal.items()},
-            "train": metrics(self.train, "train"),
-            "validation": metrics(self.validation, "validation"),
-            "channel": self.channel,
-            "wall_s": num(self.wall_s, "wall_s"),
-            "method": self.method,
-            "history": [num(v, "history") for v in self.history],
-            "log": None if log_path is None else str(log_path),
-            "window": self.window,
-            "notes": notes,
-        }
+REPLAY_HAC_TAUS = 4.0
+"""Bandwidth of the replay's HAC covariance in integrated autocorrelation times of its
+residual [-] (``tuning.match.effective_samples``): a replay's residual drifts with the
+trajectory, so the sandwich must reach several correlation times (coverage: docs/diagnosis.md)."""
+STRUCTURE_GAIN = 0.5
+"""Structure check: a candidate structure is named when the replay refitted with it leaves
+at most this share of the replay's cost [-] (it halves the gap, far beyond noise)."""
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -468,7 +413,7 @@ def _closed_loop(train: _Replay, window: _Replay, model: _Model, space: ParamSpa
     else:  # purely local: least squares from the nominal values (the baseline the PSO beats)
         history = ()
         z0 = np.log(np.array([p.value for p in space.params]))
-        notes.append("global stage skipped: least squares from the nominal values only")
+        notes.append("global stage skipped: least squares from the start values only")
     lo = np.log(space.physical_matrix(space.lo[None, :])[0])
     hi = np.log(space.physical_matrix(space.hi[None, :])[0])
     h = 1e-6
@@ -491,10 +436,10 @@ def _closed_loop(train: _Replay, window: _Replay, model: _Model, space: ParamSpa
 
 
 def _log_intervals(values: np.ndarray, jac: np.ndarray, resid: np.ndarray, names: Sequence[str]) -> dict:
+    """95 % intervals of the replay's parameters in log coordinates: HAC sandwich (module docstring)."""
     n, p = jac.shape
-    n_eff = max(min(float(n), effective_samples(resid)), p + 1.0)
-    s2 = float(resid @ resid) / max(n - p, 1)
-    tq = float(stats.t.ppf(0.975, n_eff - p))
+    tau = n / max(effective_samples(resid), 1.0)
+    lags = int(min(n // 4, math.ceil(REPLAY_HAC_TAUS * tau)))
     try:
         w, vec = linalg.eigh(jac.T @ jac)
     except (linalg.LinAlgError, ValueError):
@@ -502,13 +447,13 @@ def _log_intervals(values: np.ndarray, jac: np.ndarray, resid: np.ndarray, names
     # Directions the data do not see (eigenvalue ~0) must not get zero variance, as a
     # pseudo-inverse would give: a parameter with weight on them is unidentified (inf sd).
     null = w <= 1e-12 * max(float(w.max()), 1e-300)
-    inv_w = np.where(null, 0.0, 1.0 / np.where(null, 1.0, w))
-    cov = (vec * inv_w) @ vec.T * s2 * (n / n_eff)
+    cov = hac_covariance(jac, resid, lags)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     sd = np.where(np.sum(vec[:, null] ** 2, axis=1) > 1e-6, np.inf, sd)
-    # An interval wider than e^700 (overflow) means the parameter is not identified by
-    # this log: None (written as null), like a non-finite standard deviation.
-    return {k: (float(v * math.exp(-tq * s)), float(v * math.exp(tq * s))) if np.isfinite(s) and tq * s < 700.0
+    # a half-width beyond NOT_IDENTIFIED_HALF_WIDTH of the value (on the wide side) means
+    # the log does not pin the parameter: None (written as null, "not identified")
+    wide = math.log1p(NOT_IDENTIFIED_HALF_WIDTH)
+    return {k: (float(v * math.exp(-Z95 * s)), float(v * math.exp(Z95 * s))) if np.isfinite(s) and Z95 * s <= wide
             else None for k, v, s in zip(names, values, sd)}
 
 
@@ -605,6 +550,63 @@ def match_log(log, *, validate=None, params: Sequence[str] | None = None, method
     return result
 
 
+def _equation_error(train_log, names: Sequence[str], notes: list[str]) -> EquationErrorFit | None:
+    """The equation-error fit of the training part (None when its channels allow neither equation)."""
+    try:
+        ee = fit_equation_error(train_log)
+    except (LogFormatError, DataError, ParameterError) as exc:
+        notes.append(f"equation error not possible: {exc}")
+        return None
+    notes += [n for n in ee.notes if not n.startswith(("torque balance not usable", "voltage equation not usable"))
+              or any(k in names for k in ("J", "B", "R", "L"))]
+    return ee if ee.params else None
+
+
+def _structure_check(model: _Model, train: _Replay, space: ParamSpace, values: np.ndarray,
+                     disagree: Sequence[str], cross: Mapping[str, dict], meta: Mapping) -> list[str]:
+    """Notes naming the likely undeclared structure when the replay and the equation error disagree.
+
+    Each candidate the log does not declare (a back-EMF feed-forward; one more sample of
+    voltage delay) is replayed, its parameters refitted by least squares from the
+    equation-error start; one that leaves <= :data:`STRUCTURE_GAIN` of the replay's cost is named.
+    """
+    def fmt(k):
+        c = cross[k]
+        return (f"{k}: replay {c['closed_loop']:.4g} vs equation error {c['equation_error']:.4g}")
+
+    out = [f"structure check: the closed-loop replay and the equation-error fit disagree beyond their 95 % "
+           f"intervals ({'; '.join(fmt(k) for k in disagree)}): the replayed loop is not the drive's"]
+    base_cost = float(np.sum(_residuals(model, train, values[None, :])[0] ** 2))
+    start = ParamSpace(replace(p, value=float(np.clip(cross.get(p.name, {}).get("equation_error") or v, p.lo, p.hi)))
+                       for p, v in zip(space.params, values))
+    ke = (meta.get("motor") or {}).get("ke")
+    cands = []
+    if train.structure[S_FF_KE] == 0.0:
+        sv = train.structure.copy()
+        sv[S_FF_KE] = math.nan if ke is None else float(ke)
+        cands.append((sv, "u_q carries a term proportional to speed: is a back-EMF feed-forward running? "
+                          "declare it in controller.structure (bemf_feedforward, ../shared/spec/axis-log.md)"))
+    sv = train.structure.copy()
+    sv[S_DELAY] += 1.0
+    cands.append((sv, "the applied voltage lags u_q by more than is declared: declare "
+                      "controller.structure.voltage_delay_s (../shared/spec/axis-log.md)"))
+    best = None
+    for sv, msg in cands:
+        rp = replace(train, structure=sv)
+        v, _, _, _ = _closed_loop(rp, rp, model, start, particles=1, iterations=1, rng=None, callback=None,
+                                  global_search=False)
+        cost = float(np.sum(_residuals(model, rp, v[None, :])[0] ** 2))
+        if cost <= STRUCTURE_GAIN * base_cost and (best is None or cost < best[0]):
+            best = (cost, msg)
+    if best is not None:
+        out.append(f"structure check: {best[1]} (replayed with it, the cost falls to {best[0] / base_cost:.0%})")
+    else:
+        out.append("structure check: no single undeclared structure tried (back-EMF feed-forward, one more sample "
+                   "of voltage delay) explains it; check controller.structure against the drive's configuration "
+                   "(speed estimate, speed-loop rate, integrator clamp, u_max; ../shared/spec/axis-log.md)")
+    return out
+
+
 def _match_closed_loop(log, validate, params, plant, nominal, span, particles, iterations, rng, callback,
                        split, where, global_search, global_window_s, windows=None) -> MatchResult:
     notes: list[str] = []
@@ -613,6 +615,7 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
     ctrl = dict(meta.get("controller") or {})
     i_max = float(ctrl.get("i_max", plant.i_max if plant is not None else math.inf))
     u_max = float(plant.u_max) if plant is not None else math.inf
+    ee = None
     if coeff_plant:
         names = tuple(params or ("a_e", "b_e", "a_m", "b_m"))
         bad = [n for n in names if n not in COEFF_PARAMS]
@@ -622,6 +625,7 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
         base = {k: float(getattr(plant, k)) for k in COEFF_PARAMS}
         base.update({k: float(v) for k, v in nominal.items()})
         model = _Model("coeff", base, names, i_max, u_max, plant.speed_unit)
+        given = dict(base)
     else:
         names = tuple(params or ("J", "B", "R", "L"))
         bad = [n for n in names if n not in PHYSICAL_PARAMS]
@@ -633,6 +637,11 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
             train_log = log.rows(windows.train.start, windows.train.stop)
         base, more = _nominal_physical(train_log, plant, nominal)
         notes += more
+        given = dict(base)
+        ee = _equation_error(train_log, names, notes)
+        if ee is not None:  # the replay starts from the equation-error values (issue 16 part 2)
+            base.update({k: ee.params[k] for k in names if math.isfinite(ee.params.get(k, math.nan))
+                         and ee.params[k] > 0})
         lacking = [k for k in PHYSICAL_PARAMS if k not in base]
         if lacking:
             raise LogFormatError(f"{where}: closed-loop replay needs {', '.join('motor.' + k.lower() if k in ('Kt', 'Ke') else k for k in lacking)}"
@@ -672,12 +681,21 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
             window = replace(_replay(log.rows(wg.lead_start, wg.stop), scale), skip=wg.lead)
         elif 20 <= rows < train.speed.size:
             window = train.truncated(rows)
+    if global_search and ee is not None and all(k in ee.usable for k in names):
+        global_search = False  # the equation error pins every parameter: the replay only refines
+        notes.append("every parameter identified by equation error: the replay refines from there "
+                     "(least squares, no global stage)")
     values, jac, history, more = _closed_loop(train, window, model, space, particles=particles,
                                               iterations=iterations, rng=rng, callback=callback,
                                               global_search=global_search)
     notes += more
     resid = _residuals(model, train, values[None, :])[0]
     ci = _log_intervals(values, jac, resid, names)
+    cl = dict(zip(names, (float(v) for v in values)))
+    matched, ci, methods, cross, disagree = combine(names, cl, ci, ee)
+    if disagree:
+        notes += _structure_check(model, train, space, values, disagree, cross, meta)
+    values = np.array([matched[k] for k in names])
     train_m = _replay_error(model, train, values[None, :], slice(train.skip, None))
     if windows is not None:
         val_m = _replay_error(model, held, values[None, :], slice(held.skip, None))
@@ -689,10 +707,9 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
                      "gap on the rest (replayed from rest over the whole log)")
     else:
         val_m = _replay_error(model, _replay(validate, scale), values[None, :], slice(None))
-    matched = dict(zip(names, (float(v) for v in values)))
     return MatchResult(matched, ci, train_m, val_m, history, 0.0, "closed_loop",
                        model.plant(matched, name="matched"), "speed",
-                       {k: model.base[k] for k in names}, tuple(notes))
+                       {k: given[k] for k in names}, tuple(notes), methods=methods, cross_check=cross)
 
 
 def _match_inverse(log, validate, params, split, extra, rng, callback, particles, iterations,
@@ -739,24 +756,3 @@ def _match_inverse(log, validate, params, split, extra, rng, callback, particles
             notes.append(f"no matched plant: {exc}")
     return MatchResult(matched, ci, {"rms": fit.rms, "nrmse": fit.nrmse}, val, fit.history, 0.0, "inverse",
                        plant, fit.channel, {}, tuple(notes))
-
-
-def save_result(store, run_id: int | None, result: MatchResult, source: str = "") -> int:
-    """Store a match result as a ``drive`` parameter set; returns its id.
-
-    Args:
-        store: A ``twin.store.Store`` or its URL.
-        run_id: The run the log belongs to (None: not tied to a run).
-        result: The match result.
-        source: Where the log came from (kept in the notes).
-    """
-    if isinstance(store, str):
-        from twin.store import Store
-
-        with Store(store) as s:
-            return save_result(s, run_id, result, source)
-    doc = result.as_dict(source or None)
-    notes = (f"train {doc['train']}, held-out {doc['validation']}, ci95 {doc['ci95']}"
-             + (f", log {source}" if source else ""))
-    return int(store.save_params(run_id, "drive", doc["params"], produced_by=f"servotwin match ({result.method})",
-                                 notes=notes))
