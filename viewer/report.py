@@ -361,10 +361,12 @@ def match_report(data: Mapping, *, source: str = "", render: bool = True, frames
         k = _key(k)
         ci = (data.get("ci95") or {}).get(k)
         rows.append((text(k), num(data, f"params.{k}", 5),
-                     num(data, f"ci95.{k}.0", 5) if ci else text("-"), num(data, f"ci95.{k}.1", 5) if ci else text("-"),
-                     num(data, f"nominal.{k}", 5), text(units.get(k, ""))))
+                     num(data, f"ci95.{k}.0", 5) if ci else text("not identified"),
+                     num(data, f"ci95.{k}.1", 5) if ci else text("-"),
+                     num(data, f"nominal.{k}", 5), text(units.get(k, "")),
+                     text((data.get("methods") or {}).get(k, data.get("method") or ""))))
     params = Table("matched parameters with 95 % intervals", ("parameter", "value", "95 % lo", "95 % hi", "nominal",
-                                                               "unit"), tuple(rows))
+                                                               "unit", "method"), tuple(rows))
     gap = Table(f"gap on channel {data.get('channel')}", ("data", "rms", "nrmse"), (
         (text("training"), num(data, "train.rms"), num(data, "train.nrmse")),
         (text("held-out"), num(data, "validation.rms"), num(data, "validation.nrmse"))))

@@ -220,8 +220,11 @@ def test_match_report_end_to_end(work, sim_log):
     page, text = _parse(out / "index.html")
     _check_self_contained(page, text)
     _check_images(text, 3)  # intervals, convergence, the log's signals
-    req = [f"params.{k}" for k in data["params"]] + [f"ci95.{k}.{j}" for k in data["ci95"] for j in (0, 1)]
+    req = [f"params.{k}" for k in data["params"]] + [f"ci95.{k}.{j}" for k in data["ci95"] if data["ci95"][k]
+                                                     for j in (0, 1)]
     _check_numbers(page, data, req + ["validation.rms", "train.rms"])
+    printed = {c["text"].strip() for c in page.cells}
+    assert set(data["methods"].values()) <= printed  # the method that gave each parameter is shown
 
 
 @pytest.mark.requires_system("gl")
