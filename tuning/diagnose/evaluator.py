@@ -39,6 +39,7 @@ class EvidenceCache:
     """
 
     voltage_delay: object = None  # candidates.delay.VoltageDelay: the delay on the voltage equation
+    voltage_limit: object = None  # candidates.saturation.VoltageLimit: an applied-voltage limit on it
     wide: object = None  # candidates.cogging.WideEvidence: cogging on the wide band
     flex: object = None  # evidence.flexibility.FlexEvidence: the compliance on the evidence band
     evidence: dict | None = None  # the forward evidence band's inputs (candidates.drive.evidence_inputs)

@@ -82,6 +82,15 @@ ASYMMETRY_ALPHA = 1e-3
 # tau_pos / tau_neg are told apart from the offset only by standstill samples, so the
 # asymmetry must generalize; set at development, see docs/diagnosis.md (step 5)
 ASYMMETRY_HELD_RATIO = 0.98
+# Stribeck vs Coulomb (candidates.friction.stribeck_excess): the held-out gain of Coulomb +
+# Stribeck over Coulomb binned by |v|: moving above the first edge, the low bin below the second,
+# the high bin above the third [fractions of v_scale, the log's 99th-percentile speed]; the
+# Stribeck excess of the benchmark (v_s 2-15 rad/s) and drivezoo (v_s 12-17 rad/s) has
+# decayed to <= 1/e at v_s, and the PSO's v_s range tops at STRIBECK_VS_TOP (a v_s there
+# leaves no decay within the log's speeds: a slope, not an excess)
+STRIBECK_SPEED_BINS = (0.02, 0.15, 0.4)
+STRIBECK_BIN_MIN = 20  # samples in each bin, at least, for the comparison [-]
+STRIBECK_VS_TOP = 0.4  # top of the fitted v_s [fraction of v_scale]
 
 # --------------------------------------------------------------------------- parts and band
 DEFAULT_HOLDOUT = 0.3  # held-out share of a time split [-] (docs/diagnosis.md step 1)
@@ -130,6 +139,9 @@ DRIVE_DELAY_MAX = 3e-3
 # on the measured channel: this many samples or half a period of the band's edge, the larger;
 # set at development, see docs/diagnosis.md
 CHANNEL_DELAY_SAMPLES = 20
+# the measured signals a measurement delay can sit on (candidates.delay.delay_form): the motion
+# (encoder, speed estimation) or the current (its sensing); each scanned on the effort channel
+MEASURED_DELAYS = ("measured_motion", "measured_current")
 
 
 def drive_delay_max(dt_log: float) -> float:
@@ -144,6 +156,26 @@ def drive_delay_max(dt_log: float) -> float:
 SPLIT_BANDWIDTHS = 3.0
 SPLIT_RANGE = (0.03, 0.5)  # ... clamped to this range [fractions of the band's edge f_c]
 SPLIT_DEFAULT = 0.1  # without a speed-loop gain in the log [fraction of f_c]
+
+
+# the flexibility evidence's lowest load frequency, which is also the backlash (play)
+# evidence's split (candidates.drive.flex_split): the speed loop's bandwidth kp kt / (2 pi J)
+# itself (a commissioned drive keeps its gear resonance above it), but at least this [Hz]
+# (below it a load floating in a play looks like a soft spring: benchmark backlash logs fit
+# 15-27 Hz two-mass springs); gear compliances of robot joints lie at 20-150 Hz, and
+# drivezoo's (dev seed 3001) had anti-resonances of 22-33 Hz at speed-loop bandwidths of
+# 13-23 Hz, below the former 3x-bandwidth split (38-68 Hz, clamped to fs / 40) ...
+RESONANCE_LOWEST_HZ = 20.0
+# ... and without a speed-loop gain in the log the lowest load frequency is RESONANCE_LOWEST_HZ;
+# either is clamped to SPLIT_RANGE x f_c
+
+
+def speed_loop_split(bandwidth_hz: float, fc: float) -> float:
+    """Lowest load frequency of the flexibility evidence and the play evidence's split [Hz]:
+    the speed loop's bandwidth ``bandwidth_hz`` [Hz] (NaN: unknown), at least
+    ``RESONANCE_LOWEST_HZ``, clamped to ``SPLIT_RANGE`` x ``fc`` [Hz]."""
+    f = RESONANCE_LOWEST_HZ if not (bandwidth_hz > 0) else max(bandwidth_hz, RESONANCE_LOWEST_HZ)
+    return float(min(max(f, SPLIT_RANGE[0] * fc), SPLIT_RANGE[1] * fc))
 
 
 def split_frequency(kp: float, J: float, fc: float) -> float:
@@ -177,6 +209,13 @@ SATURATION_QUANTILES = (0.90, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995)
 # clamped command plateaus there) [-]; docs/diagnosis.md step 5
 VOLTAGE_LIMIT_FRACTIONS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95)
 VOLTAGE_LIMIT_LOGGED = 0.3
+# an undeclared applied-voltage limit on the voltage equation (candidates.saturation.VoltageLimit):
+# limits scanned at these quantiles of the training |u_q| (drivezoo's voltage limits clip
+# 10-14 % of the samples, dev seeds 3001) [-] ...
+VOLTAGE_LIMIT_QUANTILES = (0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995)
+# ... and a limit counts only when at least this share of the samples lies beyond it [-]:
+# fewer clipped samples cannot be told from the noise of a few peaks
+VOLTAGE_LIMIT_CLIPPED = 0.005
 
 # a fitted damping ratio or load share counts as "at its bound" within 1 % of it [-]: a
 # damping at the top is a broad trend, at the bottom a line, a load share at the top leaves no

@@ -9,12 +9,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize
 
-from tuning.diagnose.candidates.base import ChannelCandidate
+from tuning.diagnose.candidates.base import NOT_FITTED, ChannelCandidate
 from tuning.diagnose.command import CommandLoop, declared
 from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
-from tuning.diagnose.rules import (CHANNEL_DELAY_SAMPLES, MIN_DELAY_SAMPLES, UNSTABLE_REPLAY, VOLTAGE_BAND,
+from tuning.diagnose.rules import (CHANNEL_DELAY_SAMPLES, MEASURED_DELAYS, MIN_DELAY_SAMPLES, UNSTABLE_REPLAY, VOLTAGE_BAND,
                                    SignificanceRule, drive_delay_max, f_test)
 from tuning.diagnose.signals import decimate_log, filled, with_channel
 from tuning.inverse_model import filtered_motion, param_intervals
@@ -24,16 +24,47 @@ from twin.errors import DataError
 from twin.metrics import rms
 
 
-def delay_form(ctx: Context, d: float, scanned: int) -> Form:
-    """The effort channel delayed by ``d`` [s] (``delay_signal``)."""
+def delay_form(ctx: Context, d: float, scanned: int, on: str = "measured_motion") -> Form:
+    """A measurement delay of ``d`` [s]: the effort channel shifted against the motion.
+
+    ``on="measured_motion"``: pos / vel measured d late (encoder, speed estimation): the
+    late motion matches the effort of d earlier, the channel delayed by d (``delay_signal``).
+    ``on="measured_current"``: the current measured d late: the motion matches the channel
+    d later, the channel advanced by d (the last sample held at the end). Its parameters:
+    ``delay`` and ``<on>_delay`` [s] (which signal is late)."""
     ch = ctx.channel
 
     def transform(log: AxisLog, which: str) -> AxisLog:
         x = np.asarray(log.columns[ch], dtype=float)
+        if on == "measured_current":
+            t = np.arange(x.size) * ctx.dt
+            return with_channel(log, ch, np.interp(t + d, t, x, right=x[-1]))
         return with_channel(log, ch, delay_signal(x, [d], ctx.dt)[0])
 
-    return Form("delay", (), transform, k=1, scanned=scanned, physical=lambda P: {"delay": d},
-                 scan_value={"delay": d})
+    return Form("delay", (), transform, k=1, scanned=scanned, physical=lambda P: {"delay": d, f"{on}_delay": d},
+                 scan_value={"delay": d, "on": on})
+
+
+def measured_delay_scan(ctx: Context, ev: Evaluator, selected: list[Form]) -> tuple[Form, Scored]:
+    """The measurement delay (of the motion or of the current, ``delay_form``) that fits the
+    training part best: a grid of a quarter sample up to ``CHANNEL_DELAY_SAMPLES`` samples or
+    half a period of the band's edge, each direction (Bonferroni: both grids)."""
+    d_max = max(CHANNEL_DELAY_SAMPLES * ctx.dt_log, 0.5 / ctx.fc)
+    grid = np.unique(np.concatenate([np.arange(1, 9) * 0.25 * ctx.dt_log, np.geomspace(2.5 * ctx.dt_log, d_max, 12)]))
+    n = 2 * grid.size
+    forms = [delay_form(ctx, float(d), n, on) for on in MEASURED_DELAYS for d in grid]
+    return scan_forms(ev, selected, forms)
+
+
+class MeasuredDelay(ChannelCandidate):
+    """A delay of the measured motion or current, judged on the effort channel (the relation of
+    effort to motion it shifts: identifiable wherever that relation is fitted)."""
+
+    effect = "delay"
+
+    def forms(self, ctx, ev, selected, current):
+        """See :func:`measured_delay_scan`."""
+        return measured_delay_scan(ctx, ev, selected)
 
 
 def command_delay_form(ev: Evaluator, d: float, scanned: int, loop: CommandLoop | None = None) -> Form:
@@ -97,14 +128,17 @@ def has_voltage_equation(log: AxisLog) -> bool:
     return log.has("u_q") and log.has("i_q") and dict(log.meta.get("motor") or {}).get("ke") is not None
 
 
-def voltage_equation(log: AxisLog, d: float, band: float = VOLTAGE_BAND):
+def voltage_equation(log: AxisLog, d: float, band: float = VOLTAGE_BAND, u_limit: float = math.inf):
     """Filtered voltage equation of a full-rate log with u_q applied as the log declares (its
-    voltage delay, inverter limit: :func:`~tuning.diagnose.command.declared`) and ``d`` [s]
+    voltage delay, inverter limit: :func:`~tuning.diagnose.command.declared`), clipped at
+    +-``u_limit`` [V] (an undeclared voltage limit, ``candidates.saturation``) and ``d`` [s]
     later (an extra delay): (A, target, n_eff)."""
     dt = float(np.median(np.diff(log.t)))
     dc = declared(log)
-    if d > 0 or dc.any:
+    if d > 0 or dc.any or math.isfinite(u_limit):
         u = dc.applied(filled(log.columns["u_q"]))
+        if math.isfinite(u_limit):
+            u = np.clip(u, -u_limit, u_limit)
         if d > 0:
             u = delay_signal(u, [d], dt)[0]
         log = with_channel(log, "u_q", u)
@@ -202,7 +236,9 @@ def try_voltage_delay(ctx, ev, selected, current: Scored, rule: SignificanceRule
 
 
 class DelayCandidate(ChannelCandidate):
-    """Delay: on the voltage equation when the log has one, else the channel shifted in time."""
+    """Delay: of the applied voltage on the voltage equation when the log has one, of the
+    measured motion or current on the effort channel (``MeasuredDelay``) where the voltage
+    equation shows none or the log has none."""
 
     effect = "delay"
 
@@ -224,14 +260,21 @@ class DelayCandidate(ChannelCandidate):
             raise DataError("without u_q a delay of the replayed current loop cannot be told from the error of its "
                             "datasheet R, L; log u_q (or pass a log without i_q_ref: the measured current is then "
                             "the channel)")
-        d_max = max(CHANNEL_DELAY_SAMPLES * ctx.dt_log, 0.5 / ctx.fc)
-        grid = np.unique(np.concatenate([np.arange(1, 9) * 0.25 * ctx.dt_log,
-                                         np.geomspace(2.5 * ctx.dt_log, d_max, 12)]))
-        f, sc = scan_forms(ev, selected, [delay_form(ctx, float(d), grid.size) for d in grid])
-        return f, sc
+        return measured_delay_scan(ctx, ev, selected)
 
     def judge(self, ctx, ev, selected, current, rule, notes):
-        """See :class:`~tuning.diagnose.candidates.base.Candidate`."""
-        if has_voltage_equation(ev.raw_train):
-            return try_voltage_delay(ctx, ev, selected, current, rule, notes)
-        return super().judge(ctx, ev, selected, current, rule, notes)
+        """See :class:`~tuning.diagnose.candidates.base.Candidate`. With a voltage equation: the
+        applied-voltage delay on it; when that is not significant, a measurement delay of the
+        motion or current on the effort channel (the voltage equation sees a delayed motion
+        only through the small back-EMF term), reported when significant."""
+        if not has_voltage_equation(ev.raw_train):
+            return super().judge(ctx, ev, selected, current, rule, notes)
+        out = try_voltage_delay(ctx, ev, selected, current, rule, notes)
+        if out[0].significant:
+            return out
+        try:
+            alt = MeasuredDelay().judge(ctx, ev, selected, current, rule, notes)
+        except NOT_FITTED as exc:
+            notes.append(f"delay: measurement delay not fitted ({exc})")
+            return out
+        return alt if alt[0].significant else out

@@ -6,29 +6,32 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from tuning.diagnose.candidates.delay import fit_voltage_delay, has_voltage_equation
+from tuning.diagnose.candidates.saturation import fit_voltage_limit
 from tuning.diagnose.command import declared
 from tuning.diagnose.evaluator import Evaluator, Scored
 from tuning.diagnose.forms import Context
-from tuning.diagnose.rules import MIN_DELAY_SAMPLES, SignificanceRule, drive_delay_max, split_frequency
+from tuning.diagnose.rules import MIN_DELAY_SAMPLES, SignificanceRule, drive_delay_max, speed_loop_split
 from tuning.diagnose.signals import filled
 from tuning.inverse_model import fit_inverse
 from twin.effects import delay_signal
 
 
 def flex_split(ev: Evaluator, ctx: Context) -> float:
-    """Lowest load frequency [Hz] of the flexibility evidence: 3x the speed loop's bandwidth
-    kp kt / (2 pi J) (``controller.speed.kp`` in A/(rad/s) on an ``i_q`` log; ``two_mass_split``
-    leaves out kt: its split lies 1 / kt higher, above some benchmark compliances), the
-    two-mass split otherwise. Both are tried (``flexibility_evidence``), the better on training."""
+    """Lowest load frequency [Hz] of the flexibility evidence, which is also the play evidence's
+    split (backlash below, compliance above): the speed loop's bandwidth kp kt / (2 pi J)
+    (``controller.speed.kp`` in A/(rad/s) on an ``i_q`` log), at least ``RESONANCE_LOWEST_HZ``
+    (``rules.speed_loop_split``); that floor without a speed-loop gain. The flexibility
+    evidence also tries the two-mass split ``ctx.f_split`` (the better on training wins)."""
     meta = dict(ev.raw_train.meta or {})
     try:
         kp = float(meta["controller"]["speed"]["kp"]) * float(meta["motor"]["kt"])
     except (KeyError, TypeError, ValueError):
-        return ctx.f_split
-    if not (math.isfinite(kp) and kp > 0 and ctx.J > 0):
-        return ctx.f_split
-    return split_frequency(kp, ctx.J, ctx.fc)
+        kp = math.nan
+    bw = kp / (2 * math.pi * ctx.J) if math.isfinite(kp) and kp > 0 and ctx.J > 0 else math.nan
+    return speed_loop_split(bw, ctx.fc)
 
 
 def flex_inputs(ev: Evaluator) -> dict | None:
@@ -58,7 +61,10 @@ def evidence_inputs(ctx, ev, current: Scored, rule: SignificanceRule) -> dict:
     The current is rebuilt from the APPLIED voltage: a delay the voltage equation shows
     (the delay candidate's evidence: >= min_reduction held-out, >= MIN_DELAY_SAMPLES) is
     applied to u_q first, with that fit's R, L (a delayed voltage otherwise makes the
-    rebuilt current lead the motion: measured 37 % "flexibility" on a delay log)."""
+    rebuilt current lead the motion: measured 37 % "flexibility" on a delay log); likewise a
+    voltage limit it shows (``candidates.saturation.VoltageLimit``, significant): a clipped
+    voltage rebuilt unclipped was taken for a two-mass plant (drivezoo saturation logs at
+    1 kHz: 43 %, 58 % "flexibility")."""
     if ev.cache.evidence is None:
         inp = flex_inputs(ev)
         R, L, d = inp["R"], inp["L"], 0.0
@@ -68,12 +74,18 @@ def evidence_inputs(ctx, ev, current: Scored, rule: SignificanceRule) -> dict:
         if vd and vd.reduction >= rule.min_reduction and vd.delay >= MIN_DELAY_SAMPLES * ctx.dt_log \
                 and vd.R > 0 and vd.L > 0:
             R, L, d = vd.R, vd.L, vd.delay
+        if ev.cache.voltage_limit is None and has_voltage_equation(ev.raw_train):
+            ev.cache.voltage_limit = fit_voltage_limit(ev.raw_train, ev.raw_held) or False
+        vl = ev.cache.voltage_limit
         b = max(float(current.fit.params.get("B", 0.0)) / ctx.J, 0.0)
         cols = [{c: filled(lg.columns[c]) for c in ("pos", "i_q", "u_q")} for lg in (ev.raw_train, ev.raw_held)]
         dc = declared(ev.raw_train)
         if dc.any:  # the applied voltage: the declared delay and inverter limit first (part of the twin)
             for c in cols:
                 c["u_q"] = dc.applied(c["u_q"])
+        if vl and vl.counts(rule):  # an undeclared voltage limit the voltage equation shows
+            for c in cols:
+                c["u_q"] = np.clip(c["u_q"], -vl.u_max, vl.u_max)
         if d > 0:
             for c in cols:
                 c["u_q"] = delay_signal(c["u_q"], [d], ctx.dt_log)[0]

@@ -48,12 +48,14 @@ def resonance_form(ctx: Context, f0: float, zeta: float, scanned: int) -> Form:
 def resonance_scan(ctx: Context, ev: Evaluator, selected: list[Form], current: Scored):
     """Load frequency and damping of ``resonance_form`` by TRAINING residual: the current
     model's residual projected on each grid point's column (J, B, offset re-matched), the
-    best positive J_load kept; f0 from the two-mass split to 1.5 f_c."""
+    best positive J_load kept; f0 from the evidence's lowest load frequency (``flex_split``:
+    the speed loop's bandwidth, at least ``RESONANCE_LOWEST_HZ``) to 1.5 f_c."""
     s = current.fit.filtered(ev.applied(ev.train, selected, "train"))
     r = current.fit.residual / s.channel_scale
     q, _ = np.linalg.qr(np.column_stack([s.acc, s.vel, np.ones_like(s.vel)]))
     r = r - q @ (q.T @ r)
-    grid = np.geomspace(max(RESONANCE_F_RANGE[0] * ctx.fc, ctx.f_split), RESONANCE_F_RANGE[1] * ctx.fc, RESONANCE_FREQS)
+    grid = np.geomspace(max(RESONANCE_F_RANGE[0] * ctx.fc, flex_split(ev, ctx)), RESONANCE_F_RANGE[1] * ctx.fc,
+                        RESONANCE_FREQS)
     zetas = RESONANCE_ZETAS
     best = None
     for f0 in grid:

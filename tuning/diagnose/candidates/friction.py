@@ -3,11 +3,16 @@ the two forward selection keeps when both count."""
 
 from __future__ import annotations
 
-import numpy as np
+import math
+from dataclasses import dataclass, replace
 
-from tuning.diagnose.candidates.base import ChannelCandidate
+import numpy as np
+from scipy import stats
+
+from tuning.diagnose.candidates.base import NOT_FITTED, ChannelCandidate
 from tuning.diagnose.forms import Context, Form, filtered_term
-from tuning.diagnose.rules import ASYMMETRY_ALPHA, ASYMMETRY_HELD_RATIO, f_test
+from tuning.diagnose.rules import (ASYMMETRY_ALPHA, ASYMMETRY_HELD_RATIO, AT_UPPER_BOUND, STRIBECK_BIN_MIN,
+                                   STRIBECK_SPEED_BINS, STRIBECK_VS_TOP, SignificanceRule, f_test)
 from twin.effects import effect_torque
 from twin.errors import DataError
 
@@ -50,7 +55,7 @@ def stribeck_form(ctx: Context) -> Form:
         return effect_torque("stribeck_friction", rows, pos, vel)
 
     term = filtered_term("stribeck_friction", ("tau_s", "v_s", "shape"),
-                          (0.0, 0.01 * ctx.v_scale, 0.8), (ctx.effort_scale, 0.4 * ctx.v_scale, 2.5), fn, ctx, False)
+                          (0.0, 0.01 * ctx.v_scale, 0.8), (ctx.effort_scale, STRIBECK_VS_TOP * ctx.v_scale, 2.5), fn, ctx, False)
     n = "stribeck_friction."
     return Form("stribeck_friction", (term,), k=3,
                  physical=lambda P: {"tau_s": P[n + "tau_s"], "v_s": P[n + "v_s"], "shape": P[n + "shape"],
@@ -64,19 +69,80 @@ FRICTION_FORMS = ("coulomb_friction", "stribeck_friction")
 def friction_choice(winners: list) -> tuple:
     """The effect forward selection keeps: the significant one with the largest held-out
     reduction, except between the two friction forms. Coulomb and Stribeck friction are two
-    shapes of one friction curve (a constant level vs one decaying with speed); when both
-    are significant, the one that fits the TRAINING part better goes first: their held-out
-    reductions differ by how the curve extrapolates to the held-out part's speeds, the
-    training fit by its shape. Measured on 57 development logs (seeds 5-83): the smaller
-    training rss names the hidden friction in 56, the larger held-out reduction in 54
-    (a Stribeck log whose held-out part stood still half the time went to Coulomb)."""
+    shapes of one friction curve (a constant level vs an excess decaying with speed); when
+    both are significant, Stribeck goes first only when its low-speed excess is supported by
+    the data OVER Coulomb (``excess_supported``, :func:`stribeck_excess`), Coulomb otherwise:
+    not by which fits the training part first (a Stribeck excess with a large v_s fits a
+    Coulomb level about as well, and its three PSO parameters fit the training noise
+    better; KUKA axes 1 and 3 took Stribeck while Coulomb alone did better held-out)."""
     top = winners[0]
-    if top[0].effect in FRICTION_FORMS:
-        other = next((w for w in winners[1:] if w[0].effect in FRICTION_FORMS), None)
-        if other is not None and other[1] is not None and top[1] is not None \
-                and other[1].rss_train < top[1].rss_train:
-            return other
-    return top
+    if top[0].effect not in FRICTION_FORMS:
+        return top
+    other = next((w for w in winners[1:] if w[0].effect in FRICTION_FORMS), None)
+    if other is None:
+        return top
+    strib, coul = (top, other) if top[0].effect == "stribeck_friction" else (other, top)
+    return strib if strib[0].params.get("excess_supported", 0.0) > 0 else coul
+
+
+@dataclass(frozen=True)
+class StribeckExcess:
+    """The Stribeck excess judged against Coulomb friction (``stribeck_excess``).
+
+    p: nested F-test p of Coulomb + Stribeck against Coulomb alone on training [-].
+    reduction: held-out reduction of Coulomb + Stribeck against Coulomb alone [-].
+    decay: how much more the excess improves the held-out fit at low speed than at high
+        speed, in standard errors [-] (``speed_excess``; speed bins ``STRIBECK_SPEED_BINS``),
+        counted when above the one-sided normal quantile of the rule's alpha.
+    v_s_at_bound: the fitted v_s at the top of its range (no decay within the log's speeds).
+    """
+
+    p: float
+    reduction: float
+    decay: float
+    v_s_at_bound: bool
+
+    def supported(self, rule: SignificanceRule) -> bool:
+        """The excess counts: significant on training, generalizing held-out, decaying with speed."""
+        return self.p < rule.alpha and self.reduction >= rule.min_reduction and \
+            self.decay >= stats.norm.isf(rule.alpha) and not self.v_s_at_bound
+
+
+def speed_excess(r_coulomb: np.ndarray, r_both: np.ndarray, vel: np.ndarray, v_scale: float,
+                 n_ratio: float = 1.0) -> float:
+    """Where the Stribeck excess helps, in standard errors [-]: the held-out squared-residual
+    gain r_coulomb^2 - r_both^2 [channel unit^2] of Coulomb + Stribeck over Coulomb alone,
+    binned by |v| (edges ``STRIBECK_SPEED_BINS`` x ``v_scale``): (mean gain on the low-speed
+    bin - mean gain on the high-speed bin) / the standard error of that difference, each bin
+    counted as ``n_ratio`` x its samples (the effective share of a band-limited residual).
+    A true low-speed excess helps at low speed and not at high speed (a large positive
+    value); a fit of noise, or of a slope that B would take, helps everywhere or nowhere.
+    0 when a bin has fewer than ``STRIBECK_BIN_MIN`` samples."""
+    v = np.abs(vel)
+    g = r_coulomb ** 2 - r_both ** 2
+    lo = (v > STRIBECK_SPEED_BINS[0] * v_scale) & (v < STRIBECK_SPEED_BINS[1] * v_scale)
+    hi = v >= STRIBECK_SPEED_BINS[2] * v_scale
+    if lo.sum() < STRIBECK_BIN_MIN or hi.sum() < STRIBECK_BIN_MIN:
+        return 0.0
+    a, b = g[lo], g[hi]
+    se = math.sqrt((a.var() / a.size + b.var() / b.size) / max(min(n_ratio, 1.0), 1e-9))
+    return float((a.mean() - b.mean()) / se) if se > 0 else 0.0
+
+
+def stribeck_excess(ctx: Context, ev, selected: list[Form]) -> StribeckExcess:
+    """Coulomb + Stribeck fitted against Coulomb alone on top of ``selected``: is the low-speed
+    excess supported by the data (training F-test, held-out reduction, decay with speed on the
+    held-out part's speed bins)?"""
+    coul = ev.evaluate(selected + [coulomb_form(ctx)])
+    both = ev.evaluate(selected + [coulomb_form(ctx), stribeck_form(ctx)])
+    p = f_test(coul.rss_train, both.rss_train, 3, min(coul.n_eff, both.n_eff), both.p)
+    red = 1.0 - both.rms_held / coul.rms_held if coul.rms_held > 0 else 0.0
+    held = ev.applied(ev.held, selected, "held")
+    vel = coul.fit.filtered(held).vel
+    decay = speed_excess(coul.resid_held, both.resid_held, vel, ctx.v_scale, coul.n_eff / coul.n_train) \
+        if vel.size == coul.resid_held.size == both.resid_held.size else 0.0
+    v_s = float(both.fit.params.get("stribeck_friction.v_s", 0.0))
+    return StribeckExcess(p, red, decay, v_s >= AT_UPPER_BOUND * STRIBECK_VS_TOP * ctx.v_scale)
 
 
 class CoulombCandidate(ChannelCandidate):
@@ -108,3 +174,19 @@ class StribeckCandidate(ChannelCandidate):
     def forms(self, ctx, ev, selected, current):
         """The Stribeck form (not yet fitted)."""
         return stribeck_form(ctx), None
+
+    def judge(self, ctx, ev, selected, current, rule, notes):
+        """The channel's judgement, and when it counts without Coulomb friction in the model,
+        whether its low-speed excess is supported over Coulomb (``excess_supported``, which
+        :func:`friction_choice` reads)."""
+        res, sc, form = super().judge(ctx, ev, selected, current, rule, notes)
+        if not res.significant or any(f.effect == "coulomb_friction" for f in selected):
+            return res, sc, form
+        try:
+            ex = stribeck_excess(ctx, ev, selected)
+        except NOT_FITTED as exc:
+            notes.append(f"stribeck_friction: excess over Coulomb not fitted ({exc})")
+            return res, sc, form
+        params = dict(res.params, excess_over_coulomb=ex.reduction, excess_p=ex.p, excess_decay_se=ex.decay,
+                      excess_supported=float(ex.supported(rule)))
+        return replace(res, params=params), sc, form

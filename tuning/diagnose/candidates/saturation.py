@@ -1,19 +1,27 @@
-"""The saturation candidate: the effort channel clipped at a scanned limit, or on the command
-channel the replayed loop's voltage clipped (scanned and refined)."""
+"""The saturation candidate: a voltage limit judged on the voltage equation when the log has
+one (``u_q`` is logged BEFORE the inverter's limit, axis-log spec: the applied voltage is
+clip(u_q), and the R-L equation fits better with it where |u_q| exceeds the limit), else the
+effort channel clipped at a scanned limit (a current limit), or on the command channel the
+replayed loop's voltage clipped (scanned and refined)."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize
 
-from tuning.diagnose.candidates.base import ChannelCandidate
+from tuning.diagnose.candidates.base import NOT_FITTED, ChannelCandidate, not_fitted
+from tuning.diagnose.candidates.delay import has_voltage_equation, voltage_equation
 from tuning.diagnose.command import command_view
 from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
 from tuning.diagnose.forms import Context, Form
-from tuning.diagnose.rules import SATURATION_QUANTILES, VOLTAGE_LIMIT_FRACTIONS, VOLTAGE_LIMIT_LOGGED
-from tuning.diagnose.signals import decimate_log, with_channel
+from tuning.diagnose.result import CandidateResult
+from tuning.diagnose.rules import (SATURATION_QUANTILES, VOLTAGE_LIMIT_CLIPPED, VOLTAGE_LIMIT_FRACTIONS,
+                                   VOLTAGE_LIMIT_LOGGED, VOLTAGE_LIMIT_QUANTILES, SignificanceRule, f_test)
+from tuning.diagnose.signals import decimate_log, filled, with_channel
+from twin.metrics import rms
 from twin.axislog import AxisLog
 from twin.effects import saturate_signal
 from twin.errors import DataError, ParameterError
@@ -99,10 +107,130 @@ def voltage_saturation_scan(ev: Evaluator, selected: list[Form]) -> tuple[Form, 
     return scored[best]
 
 
+@dataclass(frozen=True)
+class VoltageLimit:
+    """Saturation evidence from the voltage equation: u_q applied as clip(u_q, +-u_max).
+
+    u_max: the limit [V] that best closes the TRAINING voltage equation (R, L re-fitted at
+    each: a grid of quantiles of |u_q|, then bounded refinement); rms_before / rms_after:
+    held-out voltage-equation rms with the training R, L unclipped / clipped at u_max [V];
+    rss0 / rss1: training residual sums of squares [V^2]; n_eff: training samples counted
+    by the noise bandwidth; scanned: grid points (Bonferroni factor); clipped: share of the
+    training samples with |u_q| above u_max [-].
+    """
+
+    u_max: float
+    rms_before: float
+    rms_after: float
+    rss0: float
+    rss1: float
+    n_eff: float
+    scanned: int
+    clipped: float
+
+    @property
+    def reduction(self) -> float:
+        """Held-out reduction of the voltage-equation rms by the limit [-]."""
+        return 1.0 - self.rms_after / self.rms_before if self.rms_before > 0 else 0.0
+
+    @property
+    def p_value(self) -> float:
+        """Bonferroni-corrected F-test p of the limit on the training voltage equation [-]."""
+        return min(1.0, f_test(self.rss0, self.rss1, 1, self.n_eff, 3) * self.scanned)
+
+    def counts(self, rule: SignificanceRule) -> bool:
+        """The limit is significant: the voltage equation's least held-out reduction (as for a
+        delay), the F-test, and at least ``VOLTAGE_LIMIT_CLIPPED`` of the samples clipped."""
+        need = max(rule.min_reduction, rule.min_reduction_voltage_delay)
+        return self.reduction >= need and self.p_value < rule.alpha and self.clipped >= VOLTAGE_LIMIT_CLIPPED
+
+
+def fit_voltage_limit(train: AxisLog, held: AxisLog) -> VoltageLimit | None:
+    """The applied-voltage limit that best closes the training voltage equation, scored on the
+    held-out part (None: no voltage equation, or |u_q| all zero)."""
+    u_abs = np.abs(filled(train.columns["u_q"]))
+    grid = np.unique(np.quantile(u_abs, VOLTAGE_LIMIT_QUANTILES))
+    grid = grid[grid > 0]
+    if grid.size == 0:
+        return None
+
+    def fit(lim: float):
+        eq = voltage_equation(train, 0.0, u_limit=lim)
+        if eq is None:
+            return None
+        a, y, n_eff = eq
+        coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+        r = y - a @ coef
+        return float(r @ r), coef, n_eff
+
+    base = fit(math.inf)
+    if base is None:
+        return None
+    vals = [fit(float(u))[0] for u in grid]
+    k = int(np.argmin(vals))
+    best, rss1 = float(grid[k]), vals[k]
+    lo, hi = float(grid[max(k - 1, 0)]), float(grid[min(k + 1, grid.size - 1)])
+    if hi > lo:
+        opt = optimize.minimize_scalar(lambda u: fit(float(u))[0], bounds=(lo, hi), method="bounded",
+                                       options={"xatol": 1e-3 * lo, "maxiter": 16})
+        if opt.fun < rss1:
+            best, rss1 = float(opt.x), float(opt.fun)
+    coef1 = fit(best)[1]
+
+    def held_rms(lim: float, coef: np.ndarray) -> float:
+        a, y, _ = voltage_equation(held, 0.0, u_limit=lim)
+        return rms(y - a @ coef)
+
+    return VoltageLimit(best, held_rms(math.inf, base[1]), held_rms(best, coef1), base[0], rss1, base[2],
+                        grid.size, float(np.mean(u_abs > best)))
+
+
+def try_voltage_limit(ctx, ev, selected, current: Scored, rule: SignificanceRule, notes: list):
+    """Saturation judged on the voltage equation (``VoltageLimit``): held-out reduction (the
+    voltage equation's least, as for a delay), Bonferroni-corrected F-test on training, and
+    at least ``VOLTAGE_LIMIT_CLIPPED`` of the samples clipped. The effort model then gets the
+    replayed current loop with its voltage clipped there (command channel), or keeps the
+    measured current (which already is what the clipped voltage drove).
+    Returns (CandidateResult, scored, form), or None when the evidence is not significant
+    (the caller then tries the current-limit and replay forms)."""
+    if ev.cache.voltage_limit is None:
+        ev.cache.voltage_limit = fit_voltage_limit(ev.raw_train, ev.raw_held) or False
+    vl = ev.cache.voltage_limit
+    if vl is False:
+        return None
+    red, p = vl.reduction, vl.p_value
+    if not vl.counts(rule):
+        notes.append(f"saturation: voltage limit {vl.u_max:.4g} V on the voltage equation not significant "
+                     f"({red:.1%} held-out, p = {p:.2g}, {vl.clipped:.1%} clipped)")
+        return None
+    form = voltage_saturation_form(ev, vl.u_max, vl.scanned) if ev.loop is not None else \
+        Form("saturation", (), k=1, scanned=vl.scanned, physical=lambda P: {"u_max": vl.u_max},
+             scan_value={"u_max": vl.u_max})
+    sc = ev.evaluate(selected + [form])
+    params = {"u_max": vl.u_max, "clipped_share": vl.clipped, "voltage_rms_before": vl.rms_before,
+              "voltage_rms_after": vl.rms_after,
+              "effort_reduction": 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else 0.0}
+    res = CandidateResult("saturation", params, sc.rms_held, params["effort_reduction"], True, p, None, "",
+                          evidence=red)
+    return res, sc, form
+
+
 class SaturationCandidate(ChannelCandidate):
-    """Saturation: the replayed loop's voltage limit on the command channel, else the channel's."""
+    """Saturation: a voltage limit on the voltage equation when the log has one and it shows
+    there; else the replayed loop's voltage limit on the command channel, else the channel's."""
 
     effect = "saturation"
+
+    def judge(self, ctx, ev, selected, current, rule, notes):
+        """See :class:`~tuning.diagnose.candidates.base.Candidate`."""
+        if has_voltage_equation(ev.raw_train) and not any(f.effect == "saturation" for f in selected):
+            try:
+                out = try_voltage_limit(ctx, ev, selected, current, rule, notes)
+            except NOT_FITTED as exc:
+                return not_fitted(self.effect, notes, exc, " on the voltage equation")
+            if out is not None:
+                return out
+        return super().judge(ctx, ev, selected, current, rule, notes)
 
     def forms(self, ctx, ev, selected, current):
         """The best limit of a grid by training residual (None when the channel is all zero)."""

@@ -1,0 +1,84 @@
+"""Tests of the effect forms as real drives have them (issue 16 part 3): an applied-voltage
+limit on the voltage equation, Stribeck told from Coulomb by its speed dependence, the
+flexibility search range."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tuning.diagnose.candidates.friction import friction_choice, speed_excess
+from tuning.diagnose.candidates.saturation import fit_voltage_limit
+from tuning.diagnose.result import CandidateResult
+from twin.axislog import AxisLog
+
+
+def _clipped_rl_log(u_lim, T=8000, dt=2.5e-4, seed=0, noise=0.0):
+    """R-L winding driven by clip(u_q, +-u_lim), zero-order hold, exact discretization (closed
+    form); u_q is logged BEFORE the limit (axis-log spec)."""
+    rng = np.random.default_rng(seed)
+    R, L, ke = 0.9, 3e-3, 0.4
+    t = np.arange(T) * dt
+    u = sum(rng.uniform(0.5, 2.0) * np.sin(2 * np.pi * f * t + rng.uniform(0, 6)) for f in (3.0, 17.0, 61.0, 150.0))
+    w = 30 * np.sin(2 * np.pi * 0.7 * t)
+    pos = np.cumsum(w) * dt
+    u_app = np.clip(u, -u_lim, u_lim)
+    i = np.zeros(T)
+    a = math.exp(-R * dt / L)
+    for k in range(T - 1):
+        i[k + 1] = a * i[k] + (1 - a) / R * (u_app[k] - ke * w[k])
+    i = i + noise * rng.standard_normal(T)
+    meta = {"side": "motor", "motor": {"kt": 0.5, "ke": ke}, "controller": {"dt": dt}}
+    return AxisLog.from_arrays(t, {"pos": pos, "i_q": i, "u_q": u}, meta), u
+
+
+def test_voltage_limit_is_found_on_the_voltage_equation_and_none_without():
+    u_lim = 2.5
+    log, u = _clipped_rl_log(u_lim)
+    assert 0.05 < np.mean(np.abs(u) > u_lim) < 0.3  # the limit is active on a share of the samples
+    vl = fit_voltage_limit(*log.split(0.7))
+    # noise-free R-L circuit: the refinement (xatol 0.1 % of the grid point) and the filtered,
+    # spline-derived di/dt leave the limit within 2 % (a misplaced limit leaves a residual on
+    # every clipped sample, so the training rss is sharp in it)
+    assert vl.u_max == pytest.approx(u_lim, rel=0.02)
+    assert vl.reduction > 0.5  # the clipping is most of the unclipped equation's residual
+    assert vl.clipped == pytest.approx(np.mean(np.abs(u[:5600]) > u_lim), abs=0.02)
+    log0, _ = _clipped_rl_log(math.inf)
+    vl0 = fit_voltage_limit(*log0.split(0.7))
+    # no limit: clipping at any grid point worsens the equation (held-out reduction <= 0,
+    # within the refinement's rounding); the rule asks >= 20 %
+    assert vl0.reduction < 0.05
+
+
+def test_speed_excess_sees_a_gain_at_low_speed_only():
+    rng = np.random.default_rng(3)
+    vel = 100 * np.sin(np.linspace(0, 40 * np.pi, 20000))
+    noise = 0.01 * rng.standard_normal(vel.size)
+    excess = 0.05 * np.exp(-(np.abs(vel) / 8.0) ** 2) * np.sign(vel)  # what Coulomb alone leaves
+    # Stribeck fitted: the excess removed (gain at low speed only); a fit of noise: a uniform
+    # small gain (the residual scaled by 0.99 everywhere)
+    z1 = speed_excess(excess + noise, noise, vel, 100.0)
+    z0 = speed_excess(noise, 0.99 * noise, vel, 100.0)
+    # excess 0.05 against noise 0.01 on ~2000 low-speed samples: far beyond the rule's
+    # one-sided 3.09 (alpha 1e-3); a uniform gain: the bins' means differ by their noise only,
+    # |z| < 4 with probability 1 - 6e-5
+    assert z1 > 10
+    assert abs(z0) < 4
+    # fewer effective samples (n_ratio) widen the standard error by 1 / sqrt(n_ratio) exactly
+    assert speed_excess(excess + noise, noise, vel, 100.0, 0.25) == pytest.approx(0.5 * z1, rel=1e-12)
+
+
+def _winner(effect, red, **params):
+    return (CandidateResult(effect, params, 1.0, red, True), object(), effect)
+
+
+def test_friction_choice_takes_stribeck_only_when_its_excess_is_supported():
+    coul, strib = _winner("coulomb_friction", 0.6), _winner("stribeck_friction", 0.7, excess_supported=0.0)
+    assert friction_choice([strib, coul])[2] == "coulomb_friction"  # larger reduction, no excess: Coulomb
+    strib_ok = _winner("stribeck_friction", 0.5, excess_supported=1.0)
+    assert friction_choice([coul, strib_ok])[2] == "stribeck_friction"  # its excess supported: Stribeck
+    other = _winner("gravity", 0.9)
+    assert friction_choice([other, coul, strib])[2] == "gravity"  # not a friction form first: unchanged
+    assert friction_choice([strib])[2] == "stribeck_friction"  # the only friction form significant
