@@ -61,8 +61,8 @@ def test_speed_excess_sees_a_gain_at_low_speed_only():
     # small gain (the residual scaled by 0.99 everywhere)
     z1 = speed_excess(excess + noise, noise, vel, 100.0)
     z0 = speed_excess(noise, 0.99 * noise, vel, 100.0)
-    # excess 0.05 against noise 0.01 on ~2000 low-speed samples: far beyond the rule's
-    # one-sided 3.09 (alpha 1e-3); a uniform gain: the bins' means differ by their noise only,
+    # excess 0.05 against noise 0.01 on ~2000 low-speed samples: the gain ~0.05^2 / 2 per
+    # sample, > 10 standard errors; a uniform gain: the bins' means differ by their noise only,
     # |z| < 4 with probability 1 - 6e-5
     assert z1 > 10
     assert abs(z0) < 4

@@ -7,7 +7,6 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import stats
 
 from tuning.diagnose.candidates.base import NOT_FITTED, ChannelCandidate
 from tuning.diagnose.forms import Context, Form, filtered_term
@@ -93,7 +92,9 @@ class StribeckExcess:
     reduction: held-out reduction of Coulomb + Stribeck against Coulomb alone [-].
     decay: how much more the excess improves the held-out fit at low speed than at high
         speed, in standard errors [-] (``speed_excess``; speed bins ``STRIBECK_SPEED_BINS``),
-        counted when above the one-sided normal quantile of the rule's alpha.
+        counted when positive: the significance is the F-test's and the held-out
+        reduction's, the bins say WHERE it helps (drivezoo dev seed 3001: true Stribeck
+        excesses 2.6 standard errors, 8-24 % held-out over Coulomb; Coulomb logs: <= 0.1 %).
     v_s_at_bound: the fitted v_s at the top of its range (no decay within the log's speeds).
     """
 
@@ -105,7 +106,7 @@ class StribeckExcess:
     def supported(self, rule: SignificanceRule) -> bool:
         """The excess counts: significant on training, generalizing held-out, decaying with speed."""
         return self.p < rule.alpha and self.reduction >= rule.min_reduction and \
-            self.decay >= stats.norm.isf(rule.alpha) and not self.v_s_at_bound
+            self.decay > 0.0 and not self.v_s_at_bound
 
 
 def speed_excess(r_coulomb: np.ndarray, r_both: np.ndarray, vel: np.ndarray, v_scale: float,
