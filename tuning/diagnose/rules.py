@@ -174,7 +174,7 @@ def speed_loop_split(bandwidth_hz: float, fc: float) -> float:
     """Lowest load frequency of the flexibility evidence and the play evidence's split [Hz]:
     the speed loop's bandwidth ``bandwidth_hz`` [Hz] (NaN: unknown), at least
     ``RESONANCE_LOWEST_HZ``, clamped to ``SPLIT_RANGE`` x ``fc`` [Hz]."""
-    f = RESONANCE_LOWEST_HZ if not (bandwidth_hz > 0) else max(bandwidth_hz, RESONANCE_LOWEST_HZ)
+    f = RESONANCE_LOWEST_HZ if not (bandwidth_hz > 0) else min(bandwidth_hz, RESONANCE_LOWEST_HZ)
     return float(min(max(f, SPLIT_RANGE[0] * fc), SPLIT_RANGE[1] * fc))
 
 

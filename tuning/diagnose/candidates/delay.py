@@ -264,13 +264,17 @@ class DelayCandidate(ChannelCandidate):
 
     def judge(self, ctx, ev, selected, current, rule, notes):
         """See :class:`~tuning.diagnose.candidates.base.Candidate`. With a voltage equation: the
-        applied-voltage delay on it; when that is not significant, a measurement delay of the
-        motion or current on the effort channel (the voltage equation sees a delayed motion
-        only through the small back-EMF term), reported when significant."""
+        applied-voltage delay on it; when that is not significant and the channel is the
+        measured current, a measurement delay of the motion or current on the effort channel
+        (the voltage equation sees a delayed motion only through the small back-EMF term),
+        reported when significant."""
         if not has_voltage_equation(ev.raw_train):
             return super().judge(ctx, ev, selected, current, rule, notes)
         out = try_voltage_delay(ctx, ev, selected, current, rule, notes)
-        if out[0].significant:
+        if out[0].significant or ev.loop is not None:
+            # on the command channel a shift of the replayed current mimics the replay's own
+            # error (own benchmark seed 2001: an effect-free log 19 %, a backlash log 20 %
+            # "measurement delay"); a late current shows on the voltage equation there
             return out
         try:
             alt = MeasuredDelay().judge(ctx, ev, selected, current, rule, notes)

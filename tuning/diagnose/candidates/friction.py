@@ -134,8 +134,14 @@ def stribeck_excess(ctx: Context, ev, selected: list[Form]) -> StribeckExcess:
     """Coulomb + Stribeck fitted against Coulomb alone on top of ``selected``: is the low-speed
     excess supported by the data (training F-test, held-out reduction, decay with speed on the
     held-out part's speed bins)?"""
-    coul = ev.evaluate(selected + [coulomb_form(ctx)])
-    both = ev.evaluate(selected + [coulomb_form(ctx), stribeck_form(ctx)])
+    # the check leaves the diagnosis' random stream where it was: every other fit (and the
+    # answer when Coulomb and Stribeck are not both significant) stays as without it
+    state = ev.rng.bit_generator.state
+    try:
+        coul = ev.evaluate(selected + [coulomb_form(ctx)])
+        both = ev.evaluate(selected + [coulomb_form(ctx), stribeck_form(ctx)])
+    finally:
+        ev.rng.bit_generator.state = state
     p = f_test(coul.rss_train, both.rss_train, 3, min(coul.n_eff, both.n_eff), both.p)
     red = 1.0 - both.rms_held / coul.rms_held if coul.rms_held > 0 else 0.0
     held = ev.applied(ev.held, selected, "held")
