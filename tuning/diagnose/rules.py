@@ -160,11 +160,10 @@ SPLIT_DEFAULT = 0.1  # without a speed-loop gain in the log [fraction of f_c]
 
 # the flexibility evidence's lowest load frequency, which is also the backlash (play)
 # evidence's split (candidates.drive.flex_split): the speed loop's bandwidth kp kt / (2 pi J)
-# itself (a commissioned drive keeps its gear resonance above it), but at least this [Hz]
-# (below it a load floating in a play looks like a soft spring: benchmark backlash logs fit
-# 15-27 Hz two-mass springs); gear compliances of robot joints lie at 20-150 Hz, and
-# drivezoo's (dev seed 3001) had anti-resonances of 22-33 Hz at speed-loop bandwidths of
-# 13-23 Hz, below the former 3x-bandwidth split (38-68 Hz, clamped to fs / 40) ...
+# itself (a commissioned drive keeps its gear resonance above it), but never above this [Hz],
+# so that the 20-150 Hz of robot joints' gear compliances are always searched; drivezoo's dev
+# logs had anti-resonances of 15-33 Hz at speed-loop bandwidths of 10-23 Hz (seeds 3001,
+# 3002), below the former split 3x the bandwidth (30-68 Hz, clamped to fs / 40) ...
 RESONANCE_LOWEST_HZ = 20.0
 # ... and without a speed-loop gain in the log the lowest load frequency is RESONANCE_LOWEST_HZ;
 # either is clamped to SPLIT_RANGE x f_c
@@ -172,7 +171,7 @@ RESONANCE_LOWEST_HZ = 20.0
 
 def speed_loop_split(bandwidth_hz: float, fc: float) -> float:
     """Lowest load frequency of the flexibility evidence and the play evidence's split [Hz]:
-    the speed loop's bandwidth ``bandwidth_hz`` [Hz] (NaN: unknown), at least
+    the speed loop's bandwidth ``bandwidth_hz`` [Hz] (NaN: unknown), at most
     ``RESONANCE_LOWEST_HZ``, clamped to ``SPLIT_RANGE`` x ``fc`` [Hz]."""
     f = RESONANCE_LOWEST_HZ if not (bandwidth_hz > 0) else min(bandwidth_hz, RESONANCE_LOWEST_HZ)
     return float(min(max(f, SPLIT_RANGE[0] * fc), SPLIT_RANGE[1] * fc))
