@@ -451,13 +451,15 @@ def test_flexibility_above_the_gap_band_is_found_on_its_evidence_band():
     assert fl.params["f_load_hz"] == pytest.approx(f_true, rel=0.03)
     assert fl.params["J_load"] == pytest.approx(truth["J_load"], rel=0.2)
     assert fl.evidence >= 0.2 and fl.p_value < 1e-3 and fl.ci_ok
-def test_friction_forms_are_ranked_by_their_training_fit():
+def test_stribeck_kept_by_its_training_f_test_when_held_out_does_not_cover_the_speeds():
     from bench.gap_benchmark import make_log
     # the 6th log of `gap_benchmark.py --seed 47 --per-effect 3` (a development seed), from the
     # generator's recorded state: Stribeck friction tau_s 0.152 N m, v_s 14.3 rad/s, exponential;
     # its held-out part stands still half the time. Both friction forms are significant;
     # Stribeck fits training 3.3x better (rss), Coulomb extrapolates to the standstill better
-    # (54 % vs 46 % held-out): ranked by held-out reduction it was reported as Coulomb.
+    # (54 % vs 46 % held-out): ranked by held-out reduction it was reported as Coulomb. The
+    # excess over Coulomb (friction.stribeck_excess) is judged by the training F-test here
+    # (p ~ 1e-178): the held-out part does not cover the speed bins
     rng = np.random.default_rng()
     rng.bit_generator.state = {"bit_generator": "PCG64", "state": {
         "state": 327819339816821460289551725575615295142, "inc": 335126774553957544239705392126533740537},

@@ -11,7 +11,7 @@ import numpy as np
 from scipy import optimize
 
 from tuning.diagnose.candidates.base import NOT_FITTED_ON_BAND, ChannelCandidate
-from tuning.diagnose.candidates.drive import evidence_inputs, flex_inputs, flex_split
+from tuning.diagnose.candidates.drive import evidence_inputs, flex_inputs, play_split
 from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
 from tuning.diagnose.evidence.flexibility import J_RATIO
 from tuning.diagnose.evidence.play import play_basis, play_evidence
@@ -160,7 +160,7 @@ def try_play_evidence(ctx, ev, selected, current: Scored, rule: SignificanceRule
     if ev.cache.play is None:
         grid = play_widths(ctx)
         ev_in = evidence_inputs(ctx, ev, current, rule)
-        e = play_evidence(ev_in["train"], ev_in["held"], f_split=flex_split(ev, ctx), widths=grid,
+        e = play_evidence(ev_in["train"], ev_in["held"], f_split=play_split(ev, ctx), widths=grid,
                           joined=parts_joined(ev, ctx.dt_log),
                           **ev_in["drive"])
         ev.cache.play = (e, float(grid[1])) if e is not None else False

@@ -13,25 +13,40 @@ from tuning.diagnose.candidates.saturation import fit_voltage_limit
 from tuning.diagnose.command import declared
 from tuning.diagnose.evaluator import Evaluator, Scored
 from tuning.diagnose.forms import Context
-from tuning.diagnose.rules import MIN_DELAY_SAMPLES, SignificanceRule, drive_delay_max, speed_loop_split
+from tuning.diagnose.rules import (MIN_DELAY_SAMPLES, SignificanceRule, drive_delay_max, speed_loop_split,
+                                   split_frequency)
 from tuning.diagnose.signals import filled
 from tuning.inverse_model import fit_inverse
 from twin.effects import delay_signal
 
 
-def flex_split(ev: Evaluator, ctx: Context) -> float:
-    """Lowest load frequency [Hz] of the flexibility evidence, which is also the play evidence's
-    split (backlash below, compliance above): the speed loop's bandwidth kp kt / (2 pi J)
-    (``controller.speed.kp`` in A/(rad/s) on an ``i_q`` log), at least ``RESONANCE_LOWEST_HZ``
-    (``rules.speed_loop_split``); that floor without a speed-loop gain. The flexibility
-    evidence also tries the two-mass split ``ctx.f_split`` (the better on training wins)."""
+def speed_loop_bandwidth(ev: Evaluator, ctx: Context) -> float:
+    """The speed loop's bandwidth kp kt / (2 pi J) [Hz] (``controller.speed.kp`` in A/(rad/s)
+    on an ``i_q`` log), NaN without a speed-loop gain (or J <= 0)."""
     meta = dict(ev.raw_train.meta or {})
     try:
         kp = float(meta["controller"]["speed"]["kp"]) * float(meta["motor"]["kt"])
     except (KeyError, TypeError, ValueError):
-        kp = math.nan
-    bw = kp / (2 * math.pi * ctx.J) if math.isfinite(kp) and kp > 0 and ctx.J > 0 else math.nan
-    return speed_loop_split(bw, ctx.fc)
+        return math.nan
+    return kp / (2 * math.pi * ctx.J) if math.isfinite(kp) and kp > 0 and ctx.J > 0 else math.nan
+
+
+def flex_split(ev: Evaluator, ctx: Context) -> float:
+    """Lowest load frequency [Hz] of the flexibility evidence and of the measured-channel
+    resonance scan: the speed loop's bandwidth, at most ``RESONANCE_LOWEST_HZ``
+    (``rules.speed_loop_split``); that cap without a speed-loop gain. The flexibility
+    evidence also tries the two-mass split ``ctx.f_split`` (the better on training wins)."""
+    return speed_loop_split(speed_loop_bandwidth(ev, ctx), ctx.fc)
+
+
+def play_split(ev: Evaluator, ctx: Context) -> float:
+    """The play evidence's split [Hz] (its band starts at half of it): 3x the speed loop's
+    bandwidth (``rules.split_frequency``), the two-mass split without a speed-loop gain. A
+    band edge, not the boundary between the effects (flexibility's search starts at
+    ``flex_split``, below it): a lower band let a 4 kHz benchmark play (seed 1002) go from
+    27 % to below the rule."""
+    bw = speed_loop_bandwidth(ev, ctx)
+    return split_frequency(2 * math.pi * bw * ctx.J, ctx.J, ctx.fc) if math.isfinite(bw) else ctx.f_split
 
 
 def flex_inputs(ev: Evaluator) -> dict | None:

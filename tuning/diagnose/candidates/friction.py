@@ -100,17 +100,24 @@ class StribeckExcess:
 
     p: float
     reduction: float
-    decay: float
+    decay: float | None
     v_s_at_bound: bool
 
     def supported(self, rule: SignificanceRule) -> bool:
-        """The excess counts: significant on training, generalizing held-out, decaying with speed."""
-        return self.p < rule.alpha and self.reduction >= rule.min_reduction and \
-            self.decay > 0.0 and not self.v_s_at_bound
+        """The excess counts: significant on training (F-test) with v_s off its bound, and,
+        where the held-out part covers both speed bins (``decay`` not None), generalizing
+        (held-out reduction) and helping at low speed more than at high speed. A held-out
+        part that does not cover the speeds (it stands still half the time: a benchmark
+        Stribeck log whose Coulomb + Stribeck fit is -18 % held-out by the standstill's
+        extrapolation, p = 1e-178 on training) cannot judge the speed dependence: the
+        training F-test does."""
+        if not (self.p < rule.alpha and not self.v_s_at_bound):
+            return False
+        return self.decay is None or (self.reduction >= rule.min_reduction and self.decay > 0.0)
 
 
 def speed_excess(r_coulomb: np.ndarray, r_both: np.ndarray, vel: np.ndarray, v_scale: float,
-                 n_ratio: float = 1.0) -> float:
+                 n_ratio: float = 1.0) -> float | None:
     """Where the Stribeck excess helps, in standard errors [-]: the held-out squared-residual
     gain r_coulomb^2 - r_both^2 [channel unit^2] of Coulomb + Stribeck over Coulomb alone,
     binned by |v| (edges ``STRIBECK_SPEED_BINS`` x ``v_scale``): (mean gain on the low-speed
@@ -118,13 +125,14 @@ def speed_excess(r_coulomb: np.ndarray, r_both: np.ndarray, vel: np.ndarray, v_s
     counted as ``n_ratio`` x its samples (the effective share of a band-limited residual).
     A true low-speed excess helps at low speed and not at high speed (a large positive
     value); a fit of noise, or of a slope that B would take, helps everywhere or nowhere.
-    0 when a bin has fewer than ``STRIBECK_BIN_MIN`` samples."""
+    None when a bin has fewer than ``STRIBECK_BIN_MIN`` samples (the part does not cover
+    the speeds to judge by)."""
     v = np.abs(vel)
     g = r_coulomb ** 2 - r_both ** 2
     lo = (v > STRIBECK_SPEED_BINS[0] * v_scale) & (v < STRIBECK_SPEED_BINS[1] * v_scale)
     hi = v >= STRIBECK_SPEED_BINS[2] * v_scale
     if lo.sum() < STRIBECK_BIN_MIN or hi.sum() < STRIBECK_BIN_MIN:
-        return 0.0
+        return None
     a, b = g[lo], g[hi]
     se = math.sqrt((a.var() / a.size + b.var() / b.size) / max(min(n_ratio, 1.0), 1e-9))
     return float((a.mean() - b.mean()) / se) if se > 0 else 0.0
@@ -147,7 +155,7 @@ def stribeck_excess(ctx: Context, ev, selected: list[Form]) -> StribeckExcess:
     held = ev.applied(ev.held, selected, "held")
     vel = coul.fit.filtered(held).vel
     decay = speed_excess(coul.resid_held, both.resid_held, vel, ctx.v_scale, coul.n_eff / coul.n_train) \
-        if vel.size == coul.resid_held.size == both.resid_held.size else 0.0
+        if vel.size == coul.resid_held.size == both.resid_held.size else None
     v_s = float(both.fit.params.get("stribeck_friction.v_s", 0.0))
     return StribeckExcess(p, red, decay, v_s >= AT_UPPER_BOUND * STRIBECK_VS_TOP * ctx.v_scale)
 
@@ -194,6 +202,8 @@ class StribeckCandidate(ChannelCandidate):
         except NOT_FITTED as exc:
             notes.append(f"stribeck_friction: excess over Coulomb not fitted ({exc})")
             return res, sc, form
-        params = dict(res.params, excess_over_coulomb=ex.reduction, excess_p=ex.p, excess_decay_se=ex.decay,
+        params = dict(res.params, excess_over_coulomb=ex.reduction, excess_p=ex.p,
                       excess_supported=float(ex.supported(rule)))
+        if ex.decay is not None:
+            params["excess_decay_se"] = ex.decay
         return replace(res, params=params), sc, form
