@@ -91,6 +91,7 @@ ASYMMETRY_HELD_RATIO = 0.98
 STRIBECK_SPEED_BINS = (0.02, 0.15, 0.4)
 STRIBECK_BIN_MIN = 20  # samples in each bin, at least, for the comparison [-]
 STRIBECK_VS_TOP = 0.4  # top of the fitted v_s [fraction of v_scale]
+STRIBECK_SHAPES = (0.8, 2.5)  # range of the fitted shape exponent [-] (exponential 1 to Gaussian 2, with margin)
 
 # --------------------------------------------------------------------------- parts and band
 DEFAULT_HOLDOUT = 0.3  # held-out share of a time split [-] (docs/diagnosis.md step 1)

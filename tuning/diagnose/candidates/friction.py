@@ -10,8 +10,9 @@ import numpy as np
 
 from tuning.diagnose.candidates.base import NOT_FITTED, ChannelCandidate
 from tuning.diagnose.forms import Context, Form, filtered_term
-from tuning.diagnose.rules import (ASYMMETRY_ALPHA, ASYMMETRY_HELD_RATIO, AT_UPPER_BOUND, STRIBECK_BIN_MIN,
-                                   STRIBECK_SPEED_BINS, STRIBECK_VS_TOP, SignificanceRule, f_test)
+from tuning.diagnose.rules import (ASYMMETRY_ALPHA, ASYMMETRY_HELD_RATIO, AT_LOWER_BOUND, AT_UPPER_BOUND,
+                                   STRIBECK_BIN_MIN, STRIBECK_SHAPES, STRIBECK_SPEED_BINS, STRIBECK_VS_TOP,
+                                   SignificanceRule, f_test)
 from twin.effects import effect_torque
 from twin.errors import DataError
 
@@ -54,7 +55,7 @@ def stribeck_form(ctx: Context) -> Form:
         return effect_torque("stribeck_friction", rows, pos, vel)
 
     term = filtered_term("stribeck_friction", ("tau_s", "v_s", "shape"),
-                          (0.0, 0.01 * ctx.v_scale, 0.8), (ctx.effort_scale, STRIBECK_VS_TOP * ctx.v_scale, 2.5), fn, ctx, False)
+                          (0.0, 0.01 * ctx.v_scale, STRIBECK_SHAPES[0]), (ctx.effort_scale, STRIBECK_VS_TOP * ctx.v_scale, STRIBECK_SHAPES[1]), fn, ctx, False)
     n = "stribeck_friction."
     return Form("stribeck_friction", (term,), k=3,
                  physical=lambda P: {"tau_s": P[n + "tau_s"], "v_s": P[n + "v_s"], "shape": P[n + "shape"],
@@ -95,7 +96,9 @@ class StribeckExcess:
         counted when positive: the significance is the F-test's and the held-out
         reduction's, the bins say WHERE it helps (drivezoo dev seed 3001: true Stribeck
         excesses 2.6 standard errors, 8-24 % held-out over Coulomb; Coulomb logs: <= 0.1 %).
-    v_s_at_bound: the fitted v_s at the top of its range (no decay within the log's speeds).
+    v_s_at_bound: the fitted v_s at the top of its range (no decay within the log's speeds),
+        or the shape at the bottom of its range (a decay flatter than exponential: a
+        slope, not an excess; KUKA axis 1: shape 0.8, Coulomb + Stribeck -70 % held-out).
     """
 
     p: float
@@ -157,7 +160,9 @@ def stribeck_excess(ctx: Context, ev, selected: list[Form]) -> StribeckExcess:
     decay = speed_excess(coul.resid_held, both.resid_held, vel, ctx.v_scale, coul.n_eff / coul.n_train) \
         if vel.size == coul.resid_held.size == both.resid_held.size else None
     v_s = float(both.fit.params.get("stribeck_friction.v_s", 0.0))
-    return StribeckExcess(p, red, decay, v_s >= AT_UPPER_BOUND * STRIBECK_VS_TOP * ctx.v_scale)
+    shape = float(both.fit.params.get("stribeck_friction.shape", STRIBECK_SHAPES[1]))
+    at_bound = v_s >= AT_UPPER_BOUND * STRIBECK_VS_TOP * ctx.v_scale or shape <= AT_LOWER_BOUND * STRIBECK_SHAPES[0]
+    return StribeckExcess(p, red, decay, at_bound)
 
 
 class CoulombCandidate(ChannelCandidate):
