@@ -10,7 +10,7 @@ import numpy as np
 
 from tuning.diagnose.candidates.base import NOT_FITTED, ChannelCandidate
 from tuning.diagnose.forms import Context, Form, filtered_term
-from tuning.diagnose.rules import (ASYMMETRY_ALPHA, ASYMMETRY_HELD_RATIO, AT_LOWER_BOUND, AT_UPPER_BOUND,
+from tuning.diagnose.rules import (ASYMMETRY_ALPHA, ASYMMETRY_HELD_RATIO, AT_UPPER_BOUND,
                                    STRIBECK_BIN_MIN, STRIBECK_SHAPES, STRIBECK_SPEED_BINS, STRIBECK_VS_TOP,
                                    SignificanceRule, f_test)
 from twin.effects import effect_torque
@@ -55,7 +55,8 @@ def stribeck_form(ctx: Context) -> Form:
         return effect_torque("stribeck_friction", rows, pos, vel)
 
     term = filtered_term("stribeck_friction", ("tau_s", "v_s", "shape"),
-                          (0.0, 0.01 * ctx.v_scale, STRIBECK_SHAPES[0]), (ctx.effort_scale, STRIBECK_VS_TOP * ctx.v_scale, STRIBECK_SHAPES[1]), fn, ctx, False)
+                          (0.0, 0.01 * ctx.v_scale, STRIBECK_SHAPES[0]),
+                          (ctx.effort_scale, STRIBECK_VS_TOP * ctx.v_scale, STRIBECK_SHAPES[1]), fn, ctx, False)
     n = "stribeck_friction."
     return Form("stribeck_friction", (term,), k=3,
                  physical=lambda P: {"tau_s": P[n + "tau_s"], "v_s": P[n + "v_s"], "shape": P[n + "shape"],
@@ -93,12 +94,8 @@ class StribeckExcess:
     reduction: held-out reduction of Coulomb + Stribeck against Coulomb alone [-].
     decay: how much more the excess improves the held-out fit at low speed than at high
         speed, in standard errors [-] (``speed_excess``; speed bins ``STRIBECK_SPEED_BINS``),
-        counted when positive: the significance is the F-test's and the held-out
-        reduction's, the bins say WHERE it helps (drivezoo dev seed 3001: true Stribeck
-        excesses 2.6 standard errors, 8-24 % held-out over Coulomb; Coulomb logs: <= 0.1 %).
-    v_s_at_bound: the fitted v_s at the top of its range (no decay within the log's speeds),
-        or the shape at the bottom of its range (a decay flatter than exponential: a
-        slope, not an excess; KUKA axis 1: shape 0.8, Coulomb + Stribeck -70 % held-out).
+        reported (``excess_decay_se``), not required (see :meth:`supported`).
+    v_s_at_bound: the fitted v_s at the top of its range (no decay within the log's speeds).
     """
 
     p: float
@@ -109,14 +106,16 @@ class StribeckExcess:
     def supported(self, rule: SignificanceRule) -> bool:
         """The excess counts: significant on training (F-test) with v_s off its bound, and,
         where the held-out part covers both speed bins (``decay`` not None), generalizing
-        (held-out reduction) and helping at low speed more than at high speed. A held-out
-        part that does not cover the speeds (it stands still half the time: a benchmark
-        Stribeck log whose Coulomb + Stribeck fit is -18 % held-out by the standstill's
-        extrapolation, p = 1e-178 on training) cannot judge the speed dependence: the
-        training F-test does."""
+        (held-out reduction over Coulomb >= the rule's least). A held-out part that does not
+        cover the speeds (it stands still half the time: a benchmark Stribeck log whose
+        Coulomb + Stribeck fit is -18 % held-out by the standstill's extrapolation, p = 1e-178
+        on training) cannot judge the speed dependence: the training F-test does. ``decay``
+        is reported, not required: a true drivezoo Stribeck excess (1 kHz, seed 3002) fitted
+        with a broad v_s helped at every speed alike (-0.06 standard errors) while removing
+        30 % held-out; asking its sign, or a shape off its bound, missed it."""
         if not (self.p < rule.alpha and not self.v_s_at_bound):
             return False
-        return self.decay is None or (self.reduction >= rule.min_reduction and self.decay > 0.0)
+        return self.decay is None or self.reduction >= rule.min_reduction
 
 
 def speed_excess(r_coulomb: np.ndarray, r_both: np.ndarray, vel: np.ndarray, v_scale: float,
@@ -160,9 +159,7 @@ def stribeck_excess(ctx: Context, ev, selected: list[Form]) -> StribeckExcess:
     decay = speed_excess(coul.resid_held, both.resid_held, vel, ctx.v_scale, coul.n_eff / coul.n_train) \
         if vel.size == coul.resid_held.size == both.resid_held.size else None
     v_s = float(both.fit.params.get("stribeck_friction.v_s", 0.0))
-    shape = float(both.fit.params.get("stribeck_friction.shape", STRIBECK_SHAPES[1]))
-    at_bound = v_s >= AT_UPPER_BOUND * STRIBECK_VS_TOP * ctx.v_scale or shape <= AT_LOWER_BOUND * STRIBECK_SHAPES[0]
-    return StribeckExcess(p, red, decay, at_bound)
+    return StribeckExcess(p, red, decay, v_s >= AT_UPPER_BOUND * STRIBECK_VS_TOP * ctx.v_scale)
 
 
 class CoulombCandidate(ChannelCandidate):
