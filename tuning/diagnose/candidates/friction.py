@@ -140,37 +140,25 @@ def speed_excess(r_coulomb: np.ndarray, r_both: np.ndarray, vel: np.ndarray, v_s
     return float((a.mean() - b.mean()) / se) if se > 0 else 0.0
 
 
-def stribeck_shaped_form(ctx: Context, v_s: float, shape: float) -> Form:
-    """The Stribeck excess at a given v_s [rad/s or m/s] and shape [-]: linear in tau_s (the
-    excess check's fit beside Coulomb friction, no PSO)."""
-    v_eps = max(1e-3 * ctx.v_scale, 1e-12)
-
-    def fn(p, pos, vel, acc):
-        rows = np.column_stack([p[:, 0], np.full(p.shape[0], v_s), np.full(p.shape[0], shape),
-                                np.full(p.shape[0], v_eps)])
-        return effect_torque("stribeck_friction", rows, pos, vel)
-
-    big = 10 * ctx.effort_scale + 1.0
-    term = filtered_term("stribeck_friction", ("tau_s",), (-big,), (big,), fn, ctx, True)
-    return Form("stribeck_friction", (term,), k=3, physical=lambda P: {"tau_s": P["stribeck_friction.tau_s"],
-                                                                      "v_s": v_s, "shape": shape})
-
-
-def stribeck_excess(ctx: Context, ev, selected: list[Form], v_s: float, shape: float) -> StribeckExcess:
+def stribeck_excess(ctx: Context, ev, selected: list[Form]) -> StribeckExcess:
     """Coulomb + Stribeck fitted against Coulomb alone on top of ``selected``: is the low-speed
     excess supported by the data (training F-test, held-out reduction, decay with speed on the
-    held-out part's speed bins)? The excess keeps the v_s [rad/s or m/s], shape [-] of the
-    Stribeck candidate's own (training) fit, its amplitude re-fitted beside tau_c: linear
-    (a second PSO cost 1.5 s CPU of a 4.2 s diagnosis, bench_diagnose); the F-test still
-    counts the three parameters."""
-    coul = ev.evaluate(selected + [coulomb_form(ctx)])
-    both = ev.evaluate(selected + [coulomb_form(ctx), stribeck_shaped_form(ctx, v_s, shape)])
+    held-out part's speed bins)?"""
+    # the check leaves the diagnosis' random stream where it was: every other fit (and the
+    # answer when Coulomb and Stribeck are not both significant) stays as without it
+    state = ev.rng.bit_generator.state
+    try:
+        coul = ev.evaluate(selected + [coulomb_form(ctx)])
+        both = ev.evaluate(selected + [coulomb_form(ctx), stribeck_form(ctx)])
+    finally:
+        ev.rng.bit_generator.state = state
     p = f_test(coul.rss_train, both.rss_train, 3, min(coul.n_eff, both.n_eff), both.p)
     red = 1.0 - both.rms_held / coul.rms_held if coul.rms_held > 0 else 0.0
     held = ev.applied(ev.held, selected, "held")
     vel = coul.fit.filtered(held).vel
     decay = speed_excess(coul.resid_held, both.resid_held, vel, ctx.v_scale, coul.n_eff / coul.n_train) \
         if vel.size == coul.resid_held.size == both.resid_held.size else None
+    v_s = float(both.fit.params.get("stribeck_friction.v_s", 0.0))
     return StribeckExcess(p, red, decay, v_s >= AT_UPPER_BOUND * STRIBECK_VS_TOP * ctx.v_scale)
 
 
@@ -212,7 +200,7 @@ class StribeckCandidate(ChannelCandidate):
         if not res.significant or any(f.effect == "coulomb_friction" for f in selected):
             return res, sc, form
         try:
-            ex = stribeck_excess(ctx, ev, selected, res.params["v_s"], res.params["shape"])
+            ex = stribeck_excess(ctx, ev, selected)
         except NOT_FITTED as exc:
             notes.append(f"stribeck_friction: excess over Coulomb not fitted ({exc})")
             return res, sc, form
