@@ -82,3 +82,13 @@ def test_friction_choice_takes_stribeck_only_when_its_excess_is_supported():
     other = _winner("gravity", 0.9)
     assert friction_choice([other, coul, strib])[2] == "gravity"  # not a friction form first: unchanged
     assert friction_choice([strib])[2] == "stribeck_friction"  # the only friction form significant
+
+
+def test_flexibility_is_searched_from_the_speed_loop_bandwidth_capped_at_20_hz():
+    from tuning.diagnose.rules import RESONANCE_LOWEST_HZ, SPLIT_RANGE, speed_loop_split
+    fc = 400.0  # an 8 kHz log's band edge: the clamp SPLIT_RANGE x fc is 12-200 Hz
+    assert speed_loop_split(15.0, fc) == 15.0  # below the cap: the bandwidth itself
+    assert speed_loop_split(57.0, fc) == RESONANCE_LOWEST_HZ  # above it: 20 Hz stays searched
+    assert speed_loop_split(math.nan, fc) == RESONANCE_LOWEST_HZ  # no speed-loop gain logged
+    assert speed_loop_split(5.0, fc) == SPLIT_RANGE[0] * fc  # the band's own lower clamp
+    assert speed_loop_split(15.0, 20.0) == SPLIT_RANGE[1] * 20.0  # and its upper one

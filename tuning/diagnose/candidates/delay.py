@@ -14,8 +14,8 @@ from tuning.diagnose.command import CommandLoop, declared
 from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
-from tuning.diagnose.rules import (CHANNEL_DELAY_SAMPLES, MEASURED_DELAYS, MIN_DELAY_SAMPLES, UNSTABLE_REPLAY, VOLTAGE_BAND,
-                                   SignificanceRule, drive_delay_max, f_test)
+from tuning.diagnose.rules import (CHANNEL_DELAY_SAMPLES, MEASURED_DELAYS, MIN_DELAY_SAMPLES, UNSTABLE_REPLAY,
+                                   VOLTAGE_BAND, SignificanceRule, drive_delay_max, f_test)
 from tuning.diagnose.signals import decimate_log, filled, with_channel
 from tuning.inverse_model import filtered_motion, param_intervals
 from twin.axislog import AxisLog
