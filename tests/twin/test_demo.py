@@ -104,9 +104,17 @@ def test_demo_rematches_after_the_payload_and_keeps_a_timeline(demo_run):
     assert before is not None and after is not None
     # 20 kg off the roll axis raise axis 4's inertia by ~1.8x (MuJoCo, see tests/tuning/test_loop.py)
     assert after["params"]["J"] > 1.3 * before["params"]["J"]
+    # before the payload the window pins J: an honest (HAC) interval around the value; after it
+    # the 20 kg payload's gravity torque is a misfit the replay's residual carries for a whole
+    # segment, so its HAC interval may exceed +-50 % ("not identified", None) -- never an
+    # interval that excludes its own value
+    lo, hi = before["ci95"]["J"]
+    assert lo < before["params"]["J"] < hi
     for m in (before, after):
-        lo, hi = m["ci95"]["J"]
-        assert lo < m["params"]["J"] < hi
+        if m["ci95"]["J"] is not None:
+            lo, hi = m["ci95"]["J"]
+            # v exp(+-z s) with z s <= log(1 + 0.5) (tuning.match): hi / lo <= 1.5^2 (1e-9: rounding)
+            assert lo < m["params"]["J"] < hi and hi / lo <= 1.5 ** 2 * (1 + 1e-9)
         assert len(m["history"]) == 8 + 1  # PSO: initial swarm + one entry per iteration
     assert all(len(t["history"]) == 8 + 1 for t in doc["tuning"])
     kinds = [e["kind"] for e in doc["timeline"]]
