@@ -54,7 +54,7 @@ from twin.errors import DataError, LogFormatError, ParameterError
 from twin.structure import DriveStructure
 from tuning.inverse_model import default_cutoff_hz, fit_inverse, log_column, zero_phase
 
-__all__ = ["EquationErrorFit", "fit_equation_error", "combine", "interval_voltages", "fit_voltage_equation", "fit_torque_balance",
+__all__ = ["EquationErrorFit", "fit_equation_error", "combine", "interval_voltages", "mean_interval_voltage", "fit_voltage_equation", "fit_torque_balance",
            "hac_intervals", "hac_covariance", "Z95", "HAC_LAGS_PER_CORRELATION", "NOT_IDENTIFIED_HALF_WIDTH"]
 
 HAC_LAGS_PER_CORRELATION = 8.0
@@ -247,6 +247,46 @@ def interval_voltages(log, u: np.ndarray, i: np.ndarray, hold: float, dt: float)
 
 
 def _voltage_band(log, cutoff_hz: float | None):
+    """R, L (and a free Ke) from the voltage equation in one band: :func:`_voltage_band_pi`
+    without the chosen PI convention."""
+    out = _voltage_band_pi(log, cutoff_hz)
+    return None if out is None else out[:-1]
+
+
+def mean_interval_voltage(log, c: float | None = None) -> tuple[float, np.ndarray] | None:
+    """The mean applied voltage of each log interval of a decimated log (:func:`interval_voltages`).
+
+    Args:
+        log: Axis log with ``u_q``, ``i_q``, ``i_q_ref`` and ``controller.dt`` below its sample time.
+        c: PI discretization (one of :data:`PI_CONVENTIONS`); None: the one whose voltage
+            equation fits best (the choice :func:`fit_voltage_equation` makes at fs / 20).
+
+    Returns:
+        ``(c, V [V] per interval, held from its sample)``, or None when the log is not
+        decimated, lacks ``i_q_ref`` / an integer-order PI, or the voltage equation cannot be fitted.
+    """
+    u, i = log_column(log, "u_q"), log_column(log, "i_q")
+    if u is None or i is None:
+        return None
+    dt = float(np.median(np.diff(np.asarray(log.t, dtype=float))))
+    hold = _declared(dict(getattr(log, "meta", None) or {}), str(getattr(log, "path", None) or "axis log"))[0]
+    if hold is None or hold >= 0.99 * dt:
+        return None
+    rebuilt = interval_voltages(log, u, i, hold, dt)
+    if rebuilt is None:
+        return None
+    if c is None:
+        try:
+            out = _voltage_band_pi(log, None)
+        except (LogFormatError, DataError):
+            return None
+        if out is None or out[-1] is None:
+            return None
+        c = out[-1]
+    return next((cc, v) for cc, v in rebuilt[0] if cc == c)
+
+
+def _voltage_band_pi(log, cutoff_hz: float | None):
     """R, L (and a free Ke) from the voltage equation in one band (module docstring).
 
     Args:
@@ -254,8 +294,9 @@ def _voltage_band(log, cutoff_hz: float | None):
         cutoff_hz: Zero-phase filter cut-off [Hz]; default fs / 20.
 
     Returns:
-        ``(params, ci95, voltage metrics, residual [V], speed [rad/s], decimated, notes)`` or
-        None when the log lacks u_q or i_q (``decimated``: biased by aliasing, not rebuilt).
+        ``(params, ci95, voltage metrics, residual [V], speed [rad/s], decimated, notes, c)`` or
+        None when the log lacks u_q or i_q (``decimated``: biased by aliasing, not rebuilt; ``c``
+        the PI convention of the rebuilt interval voltages, None when not rebuilt).
 
     Raises:
         LogFormatError, DataError: unusable log.
@@ -335,7 +376,7 @@ def _voltage_band(log, cutoff_hz: float | None):
     ref = float(np.sqrt(np.mean(uf ** 2)))
     rms_ = float(np.sqrt(np.mean(resid ** 2)))
     metrics = {"rms": rms_, "nrmse": rms_ / ref if ref > 0 else None}
-    return params, ci, metrics, resid, w, decimated, notes
+    return params, ci, metrics, resid, w, decimated, notes, c
 
 
 def _torque_band(log, cutoff_hz: float | None):

@@ -16,8 +16,10 @@ from tuning.diagnose.forms import Context
 from tuning.diagnose.rules import (MIN_DELAY_SAMPLES, SignificanceRule, drive_delay_max, speed_loop_split,
                                    split_frequency)
 from tuning.diagnose.signals import filled
+from tuning.equation_error import fit_voltage_equation, mean_interval_voltage
 from tuning.inverse_model import fit_inverse
 from twin.effects import delay_signal
+from twin.errors import DataError, LogFormatError
 
 
 def speed_loop_bandwidth(ev: Evaluator, ctx: Context) -> float:
@@ -63,10 +65,27 @@ def flex_inputs(ev: Evaluator) -> dict | None:
         else:
             el = fit_inverse(tr).params
             R, L = el.get("R", 0.0), el.get("L", 0.0)
+            if not (R > 0 and L > 0):  # a decimated u_q: the voltage equation on the rebuilt interval voltages
+                R, L = winding_of_intervals(tr)
         ev.cache.winding = (R, L) if R > 0 and L > 0 else False
     if ev.cache.winding is False:
         return None
     return {"R": ev.cache.winding[0], "L": ev.cache.winding[1], "ke": float(motor["ke"]), "kt": float(motor["kt"])}
+
+
+def winding_of_intervals(log) -> tuple[float, float]:
+    """(R [ohm], L [H]) of the voltage equation on the mean voltage of each log interval rebuilt
+    from the logged current PI (``equation_error.fit_voltage_equation``; decimated logs, whose
+    inverse model has no winding), (0, 0) when it is not rebuilt or not fitted."""
+    if mean_interval_voltage(log) is None:
+        return 0.0, 0.0
+    try:
+        out = fit_voltage_equation(log)
+    except (DataError, LogFormatError):
+        return 0.0, 0.0
+    if out is None or out[5]:
+        return 0.0, 0.0
+    return float(out[0].get("R", 0.0)), float(out[0].get("L", 0.0))
 
 
 def evidence_inputs(ctx, ev, current: Scored, rule: SignificanceRule) -> dict:
@@ -94,6 +113,11 @@ def evidence_inputs(ctx, ev, current: Scored, rule: SignificanceRule) -> dict:
         vl = ev.cache.voltage_limit
         b = max(float(current.fit.params.get("B", 0.0)) / ctx.J, 0.0)
         cols = [{c: filled(lg.columns[c]) for c in ("pos", "i_q", "u_q")} for lg in (ev.raw_train, ev.raw_held)]
+        mean_v = mean_interval_voltage(ev.raw_train)  # a decimated u_q: the mean voltage of each interval
+        if mean_v is not None:
+            held_v = mean_interval_voltage(ev.raw_held, mean_v[0])  # the training part's PI convention
+            if held_v is not None:
+                cols[0]["u_q"], cols[1]["u_q"] = filled(mean_v[1]), filled(held_v[1])
         dc = declared(ev.raw_train)
         if dc.any:  # the applied voltage: the declared delay and inverter limit first (part of the twin)
             for c in cols:
