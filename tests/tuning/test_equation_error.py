@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tuning.equation_error import (NOT_IDENTIFIED_HALF_WIDTH, combine, fit_equation_error, fit_voltage_equation,
-                                   hac_covariance, hac_intervals)
+                                   PI_CONVENTIONS, hac_covariance, hac_intervals, mean_interval_voltage)
 from tuning.match import match_log
 from twin.axislog import AxisLog, read_axis_log
 from twin.params import CascadeGains
@@ -161,3 +161,44 @@ def test_structure_check_names_an_undeclared_back_emf_feedforward(tmp_path):
     named = " ".join(n for n in removed.notes if n.startswith("structure check"))
     assert "back-EMF feed-forward" in named and "controller.structure" in named, removed.notes
 
+
+
+def decimated_pi_log(n_ctl: int = 8, h: float = 1e-4, seconds: float = 2.0, seed: int = 1):
+    """A current PI (``I += ki h e`` then ``u = kp e + I``, drivezoo's convention) on a locked
+    R-L winding, run at ``h`` and logged every ``n_ctl`` control samples (the command of the
+    log sample's control step): the log and the true mean voltage of each log interval [V]."""
+    rng = np.random.default_rng(seed)
+    kp, ki = 12.0, 3000.0
+    m = int(round(seconds / h))
+    t = np.arange(m) * h
+    iref = sum(rng.uniform(0.5, 2.0) * np.sin(2 * np.pi * f * t + rng.uniform(0, 6)) for f in rng.uniform(2, 60, 6))
+    a = math.exp(-R * h / L)
+    i, integ = 0.0, 0.0
+    cur, volt = np.empty(m), np.empty(m)
+    for j in range(m):
+        cur[j] = i
+        e = iref[j] - i
+        integ += ki * h * e
+        volt[j] = kp * e + integ
+        i = a * i + (1 - a) / R * volt[j]
+    k = np.arange(0, m, n_ctl)
+    ctrl = {"type": "pi-pi", "dt": h, "speed": {"kp": 0.1, "ki": 1.0}, "current": {"kp": kp, "ki": ki}}
+    log = AxisLog.from_arrays(t[k], {"pos": np.zeros(k.size), "i_q": cur[k], "i_q_ref": iref[k], "u_q": volt[k]},
+                              {"motor": {"kt": KT, "ke": KE}, "controller": ctrl})
+    return log, volt[: k.size * n_ctl].reshape(k.size, n_ctl).mean(axis=1)
+
+
+def test_mean_interval_voltage_rebuilds_the_applied_mean_of_a_decimated_log():
+    log, truth = decimated_pi_log()
+    c, v = mean_interval_voltage(log)
+    assert c in PI_CONVENTIONS and c == 1.0  # the simulated PI sums the current error: backward Euler
+    inner = slice(1, -1)  # the last interval has no next sample (its step term is the previous one's)
+    err_rebuilt = np.sqrt(np.mean((v - truth)[inner] ** 2))
+    err_logged = np.sqrt(np.mean((log.columns["u_q"] - truth)[inner] ** 2))
+    # the only approximation is the integral part taken linear within an interval: for a
+    # reference below 60 Hz at 1.25 kHz logging its error is second order, far below the
+    # decimated sample's (one control sample of eight): measured 0.005 V against 0.18 V; the
+    # bound, a twentieth, fails for the wrong conventions (c = 0: 0.043 V, c = 1/2: 0.024 V)
+    assert err_rebuilt < 0.05 * err_logged, (err_rebuilt, err_logged)
+    rl = rl_log()  # not decimated (controller.dt = the log's sample time): nothing to rebuild
+    assert mean_interval_voltage(rl) is None
