@@ -53,7 +53,8 @@ def play_split(ev: Evaluator, ctx: Context) -> float:
 
 def flex_inputs(ev: Evaluator) -> dict | None:
     """What the forward flexibility evidence needs: pos, i_q, u_q and motor.ke, kt in the log,
-    R, L of the winding (the current loop's re-matched ones, else the voltage equation's)."""
+    R, L of the winding (the current loop's re-matched ones, else the voltage equation's; on a
+    decimated log, whose inverse model has none: :func:`winding_of_intervals`)."""
     tr = ev.raw_train
     motor = dict(dict(tr.meta or {}).get("motor") or {})
     if not all(lg.has(c) for lg in (tr, ev.raw_held) for c in ("pos", "i_q", "u_q")) or \
@@ -98,7 +99,12 @@ def evidence_inputs(ctx, ev, current: Scored, rule: SignificanceRule) -> dict:
     rebuilt current lead the motion: measured 37 % "flexibility" on a delay log); likewise a
     voltage limit it shows (``candidates.saturation.VoltageLimit``, significant): a clipped
     voltage rebuilt unclipped was taken for a two-mass plant (drivezoo saturation logs at
-    1 kHz: 43 %, 58 % "flexibility")."""
+    1 kHz: 43 %, 58 % "flexibility"). A decimated u_q (``controller.dt`` below the log's sample
+    time) is replaced by the mean voltage of each log interval rebuilt from the logged current
+    PI (``equation_error.mean_interval_voltage``, the training part's PI convention): one
+    control sample held over the interval made the rebuilt current wrong at high frequencies,
+    which a two-mass plant absorbed (drivezoo effect-free 1 kHz log, seed 3008: 26 % with the
+    decimated samples, -3 % with the interval means; docs/diagnosis.md)."""
     if ev.cache.evidence is None:
         inp = flex_inputs(ev)
         R, L, d = inp["R"], inp["L"], 0.0
