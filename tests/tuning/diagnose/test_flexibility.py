@@ -119,3 +119,23 @@ def test_near_resonance_rms_is_the_sines_rms_within_an_octave_only():
     assert _near_resonance(inside, dt, f0) == pytest.approx(0.3 / math.sqrt(2), rel=1e-9)
     assert _near_resonance(inside + outside, dt, f0) == pytest.approx(0.3 / math.sqrt(2), rel=1e-9)
     assert _near_resonance(outside, dt, f0) < 1e-9
+
+
+@pytest.mark.slow
+def test_decimated_effect_free_drivezoo_log_is_judged_on_its_evidence_band(tmp_path, drivezoo):
+    """drivezoo dev seed 3008, label none: u_q logged at 1 kHz below its 8 kHz current loop. Its
+    flexibility is judged on the evidence band (the winding from the rebuilt interval voltages)
+    and not selected; before, the effort channel's resonance scan selected it (29 %, p 6e-27)."""
+    import subprocess
+
+    from tuning.diagnose import diagnose
+    from twin.axislog import read_axis_log
+
+    subprocess.run([str(drivezoo), str(tmp_path), "--seed", "3008", "--labels", "none", "--per-label", "1"],
+                   check=True, capture_output=True)
+    (csv,) = sorted(tmp_path.glob("*.csv"))
+    d = diagnose(read_axis_log(csv), None, rng=np.random.default_rng(0))
+    (flex,) = [c for c in d.candidates if c.effect == "flexibility"]
+    assert "band_lo_hz" in flex.params, flex  # the evidence band's result, not the channel scan's
+    # measured -3 % (held-out, near the fitted load frequency); an effect-free log: not significant
+    assert not flex.significant and "flexibility" not in d.selected, (flex, d.selected)
