@@ -252,6 +252,13 @@ CHANNEL_DELAY_SAMPLES = 20
 # the measured signals a measurement delay can sit on (candidates.delay.delay_form): the motion
 # (encoder, speed estimation) or the current (its sensing); each scanned on the effort channel
 MEASURED_DELAYS = ("measured_motion", "measured_current")
+# on a decimated log (the control period controller.dt shorter than the log's sample time) a
+# measurement delay below this many log samples is not scanned: the log does not say at which
+# instant of its interval a decimated sample was taken (or whether it is the interval's mean),
+# so a sub-sample shift is the logging convention, not a delay (drivezoo dev seeds 3007, 3009
+# and seed 4242's zoo-a134cbaa97, effect-free, 1 kHz logs of 10-16 kHz loops: 0.25-sample
+# "measured-current delays" of 6-14 % held-out once the flexibility misfit was gone) [samples]
+MIN_MEASURED_DELAY_DECIMATED = 1.0
 
 
 def drive_delay_max(dt_log: float) -> float:

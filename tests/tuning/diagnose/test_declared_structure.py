@@ -119,8 +119,9 @@ def test_drivezoo_effect_free_logs_with_declared_structure_no_false_alarm(tmp_pa
         assert not {"delay", "saturation"} & set(d.selected), (name, d.selected)   # what is declared is not a gap
         assert any(n.startswith("declared:") for n in d.notes)
         alarms += [name] if d.selected else []
-    # measured: 0 of 4 name a delay or a saturation; 1 (zoo-a134cbaa97, logged slower than its
-    # 10 kHz loop: measured channel) names flexibility (55 % at 56 Hz), the same answer as before the
-    # declaration was honoured (not a declared part: issue 16's significance rule, part 4)
+    # measured: 0 of 4 name a delay or a saturation; zoo-a134cbaa97 (logged at 1 kHz, slower than its
+    # 10 kHz loop) named flexibility (55 % at 56 Hz) until its evidence band used the mean voltage of
+    # each log interval, then a 0.25-sample measured-current delay until sub-sample measurement
+    # delays were left out on decimated logs (rules.MIN_MEASURED_DELAY_DECIMATED): now none
     assert len(alarms) <= 1, alarms
     shutil.rmtree(out)

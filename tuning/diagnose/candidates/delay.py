@@ -14,8 +14,9 @@ from tuning.diagnose.command import CommandLoop, declared
 from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
-from tuning.diagnose.rules import (CHANNEL_DELAY_SAMPLES, MEASURED_DELAYS, MIN_DELAY_SAMPLES, UNSTABLE_REPLAY,
-                                   VOLTAGE_BAND, SignificanceRule, drive_delay_max)
+from tuning.diagnose.rules import (CHANNEL_DELAY_SAMPLES, MEASURED_DELAYS, MIN_DELAY_SAMPLES,
+                                   MIN_MEASURED_DELAY_DECIMATED, UNSTABLE_REPLAY, VOLTAGE_BAND, SignificanceRule,
+                                   drive_delay_max)
 from tuning.diagnose.signals import decimate_log, filled, with_channel
 from tuning.inverse_model import filtered_motion, param_intervals
 from twin.axislog import AxisLog
@@ -48,9 +49,13 @@ def delay_form(ctx: Context, d: float, scanned: int, on: str = "measured_motion"
 def measured_delay_scan(ctx: Context, ev: Evaluator, selected: list[Form]) -> tuple[Form, Scored]:
     """The measurement delay (of the motion or of the current, ``delay_form``) that fits the
     training part best: a grid of a quarter sample up to ``CHANNEL_DELAY_SAMPLES`` samples or
-    half a period of the band's edge, each direction (Bonferroni: both grids)."""
+    half a period of the band's edge, each direction (Bonferroni: both grids); on a decimated
+    log from ``MIN_MEASURED_DELAY_DECIMATED`` samples up."""
     d_max = max(CHANNEL_DELAY_SAMPLES * ctx.dt_log, 0.5 / ctx.fc)
     grid = np.unique(np.concatenate([np.arange(1, 9) * 0.25 * ctx.dt_log, np.geomspace(2.5 * ctx.dt_log, d_max, 12)]))
+    control_dt = ((ev.raw_train.meta or {}).get("controller") or {}).get("dt")
+    if control_dt is not None and float(control_dt) < 0.99 * ctx.dt_log:
+        grid = grid[grid >= MIN_MEASURED_DELAY_DECIMATED * ctx.dt_log * (1 - 1e-9)]
     n = 2 * grid.size
     forms = [delay_form(ctx, float(d), n, on) for on in MEASURED_DELAYS for d in grid]
     return scan_forms(ev, selected, forms)
