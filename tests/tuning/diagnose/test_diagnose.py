@@ -10,6 +10,7 @@ import pytest
 
 from servotwin.cli import main as cli_main
 from tuning.diagnose import FORMAT, SignificanceRule, check_suitable, diagnose, f_test, format_summary, write_report
+from tests.tuning.diagnose.winding import rl_winding_log
 from tuning.diagnose.candidates.delay import fit_voltage_delay  # the delay evidence, tested against a closed form
 from twin.axislog import AxisLog, write_axis_log
 from twin.errors import DataError, ParameterError
@@ -56,22 +57,10 @@ def test_hidden_coulomb_is_found_and_none_stays_none():
 
 
 def _rl_log(delay, T=8000, dt=2.5e-4, seed=0):
-    """A motor winding R i + L di/dt + Ke w = u(t - delay), u logged undelayed (exact RL solution)."""
-    rng = np.random.default_rng(seed)
-    R, L, ke = 0.9, 3e-3, 0.4
-    t = np.arange(T) * dt
-    # a smooth random command (sum of sines, 3-150 Hz) and a slow speed
-    u = sum(rng.uniform(0.5, 2.0) * np.sin(2 * np.pi * f * t + rng.uniform(0, 6)) for f in (3.0, 17.0, 61.0, 150.0))
-    w = 30 * np.sin(2 * np.pi * 0.7 * t)
-    pos = np.cumsum(w) * dt
-    n = int(round(delay / dt))  # a whole number of samples: the applied command is exactly known
-    u_app = np.concatenate([np.zeros(n), u[:T - n]])
-    i = np.zeros(T)
-    a = np.exp(-R * dt / L)
-    for k in range(T - 1):  # zero-order hold of the applied voltage: exact discretization
-        i[k + 1] = a * i[k] + (1 - a) / R * (u_app[k] - ke * w[k])
-    meta = {"side": "motor", "motor": {"kt": 0.5, "ke": ke}, "controller": {"dt": dt}}
-    return AxisLog.from_arrays(t, {"pos": pos, "i_q": i, "u_q": u}, meta)
+    """A motor winding R i + L di/dt + Ke w = u(t - delay), u logged undelayed (closed form); a
+    whole number of samples, so the applied command is exactly known."""
+    n = int(round(delay / dt))
+    return rl_winding_log(lambda u: np.concatenate([np.zeros(n), u[:T - n]]), T, dt, seed)[0]
 
 
 def test_voltage_delay_recovers_a_known_delay_and_finds_none_without():

@@ -12,26 +12,12 @@ import pytest
 from tuning.diagnose.candidates.friction import friction_choice, speed_excess
 from tuning.diagnose.candidates.saturation import fit_voltage_limit
 from tuning.diagnose.result import CandidateResult
-from twin.axislog import AxisLog
+from tests.tuning.diagnose.winding import rl_winding_log
 
 
 def _clipped_rl_log(u_lim, T=8000, dt=2.5e-4, seed=0, noise=0.0):
-    """R-L winding driven by clip(u_q, +-u_lim), zero-order hold, exact discretization (closed
-    form); u_q is logged BEFORE the limit (axis-log spec)."""
-    rng = np.random.default_rng(seed)
-    R, L, ke = 0.9, 3e-3, 0.4
-    t = np.arange(T) * dt
-    u = sum(rng.uniform(0.5, 2.0) * np.sin(2 * np.pi * f * t + rng.uniform(0, 6)) for f in (3.0, 17.0, 61.0, 150.0))
-    w = 30 * np.sin(2 * np.pi * 0.7 * t)
-    pos = np.cumsum(w) * dt
-    u_app = np.clip(u, -u_lim, u_lim)
-    i = np.zeros(T)
-    a = math.exp(-R * dt / L)
-    for k in range(T - 1):
-        i[k + 1] = a * i[k] + (1 - a) / R * (u_app[k] - ke * w[k])
-    i = i + noise * rng.standard_normal(T)
-    meta = {"side": "motor", "motor": {"kt": 0.5, "ke": ke}, "controller": {"dt": dt}}
-    return AxisLog.from_arrays(t, {"pos": pos, "i_q": i, "u_q": u}, meta), u
+    """R-L winding driven by clip(u_q, +-u_lim) (closed form); u_q is logged BEFORE the limit (axis-log spec)."""
+    return rl_winding_log(lambda u: np.clip(u, -u_lim, u_lim), T, dt, seed, noise)
 
 
 def test_voltage_limit_is_found_on_the_voltage_equation_and_none_without():
