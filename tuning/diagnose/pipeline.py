@@ -12,7 +12,7 @@ from typing import Sequence
 
 import numpy as np
 
-from tuning.diagnose.candidates import friction_choice, try_effect
+from tuning.diagnose.candidates import friction_choice, try_effect, with_effect
 from tuning.diagnose.command import command_loop, declared, stable_views
 from tuning.diagnose.evaluator import Evaluator
 from tuning.diagnose.forms import make_context
@@ -188,7 +188,9 @@ def _select(ctx, ev: Evaluator, base, candidates: Sequence[str], rule: Significa
             break
         res, sc, form = friction_choice(winners)
         selected.append(form)
-        sel_names.append(res.effect)
+        sel_names, merged = with_effect(sel_names, res.effect)
+        if merged:
+            notes.append(merged)
         current = sc
         remaining.remove(res.effect)
         # not retried on top of it: effects that do not apply to this log, and effects that

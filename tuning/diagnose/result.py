@@ -28,7 +28,9 @@ class CandidateResult:
         reason: Why it is not significant ('' when it is).
         evidence: The held-out reduction the rule judged when the effect is judged on its
             own evidence instead of the channel (a delay: the voltage equation; flexibility
-            and backlash: the forward evidence band) [-]; None when that is ``reduction``.
+            and backlash: the forward evidence band) [-]; None when that is ``reduction``;
+            1 for decisive evidence that no reduction measures (a current limit's plateau on
+            ``i_q_ref``, ``candidates.saturation.CurrentLimit``).
     """
 
     effect: str

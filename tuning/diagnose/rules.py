@@ -332,6 +332,16 @@ VOLTAGE_LIMIT_QUANTILES = (0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.9
 # ... and a limit counts only when at least this share of the samples lies beyond it [-]:
 # fewer clipped samples cannot be told from the noise of a few peaks
 VOLTAGE_LIMIT_CLIPPED = 0.005
+# an undeclared current limit (candidates.saturation.CurrentLimit): the speed loop's output
+# i_q_ref sits at its largest |value| to this relative tolerance (a computed reference, no
+# noise: a clip repeats one value exactly) [-] ...
+PLATEAU_RTOL = 1e-6
+# ... on at least VOLTAGE_LIMIT_CLIPPED and less than this share of the training samples (a clip,
+# not a constant reference) [-] ...
+PLATEAU_MAX_SHARE = 0.5
+# ... and at least this many times as often as any other single value (a reference held between
+# speed-loop updates, or quantized, repeats values too: by the hold factor, 1-8 here) [-]
+PLATEAU_DOMINANCE = 10.0
 
 # a fitted damping ratio or load share counts as "at its bound" within 1 % of it [-]: a
 # damping at the top is a broad trend, at the bottom a line, a load share at the top leaves no

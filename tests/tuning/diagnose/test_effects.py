@@ -1,16 +1,21 @@
 """Tests of the effect forms as real drives have them (issue 16 part 3): an applied-voltage
-limit on the voltage equation, Stribeck told from Coulomb by its speed dependence, the
-flexibility search range."""
+limit on the voltage equation, a current limit on the speed loop's output, Stribeck told
+from Coulomb by its speed dependence (and one friction law when both are kept), the
+flexibility search range and its edges."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from tuning.diagnose.candidates.friction import friction_choice, speed_excess
-from tuning.diagnose.candidates.saturation import fit_voltage_limit
+from tuning.diagnose.candidates.flexibility import FlexibilityCandidate, resonance_form
+from tuning.diagnose.candidates.friction import friction_choice, speed_excess, with_effect
+from tuning.diagnose.candidates.saturation import fit_current_limit, fit_voltage_limit
+from tuning.diagnose.forms import Context
+from twin.axislog import AxisLog
 from tuning.diagnose.result import CandidateResult
 from tests.tuning.diagnose.winding import rl_winding_log
 
@@ -78,3 +83,65 @@ def test_flexibility_is_searched_from_the_speed_loop_bandwidth_capped_at_20_hz()
     assert speed_loop_split(math.nan, fc) == RESONANCE_LOWEST_HZ  # no speed-loop gain logged
     assert speed_loop_split(5.0, fc) == SPLIT_RANGE[0] * fc  # the band's own lower clamp
     assert speed_loop_split(15.0, 20.0) == SPLIT_RANGE[1] * 20.0  # and its upper one
+
+
+def _reference_log(i_lim, i_max=10.0, hold=4, T=20000, dt=2.5e-4, seed=0, quantum=None):
+    """A speed loop's output as logged: a continuous random reference, held ``hold`` samples (a
+    speed loop slower than the log), clipped at +-i_lim (inf: none), ``i_max`` declared."""
+    rng = np.random.default_rng(seed)
+    n = T // hold + 1
+    x = np.convolve(rng.standard_normal(n + 50), np.ones(50) / np.sqrt(50), "valid")[:n] * 3.0
+    ref = np.repeat(x, hold)[:T]
+    if quantum:
+        ref = np.round(ref / quantum) * quantum
+    ref = np.clip(ref, -i_lim, i_lim)
+    t = dt * np.arange(T)
+    cols = {"pos": np.cumsum(ref) * dt, "vel": ref, "i_q": ref, "i_q_ref": ref}
+    meta = {"joint_type": "revolute", "side": "motor", "controller": {"type": "pi-pi", "dt": dt, "i_max": i_max}}
+    return AxisLog.from_arrays(t, cols, meta)
+
+
+def test_a_current_limit_below_the_declared_one_shows_as_a_plateau_of_i_q_ref():
+    # the reference (std ~3 A) clipped at 4 A: ~18 % of the samples at the limit, exactly
+    cl = fit_current_limit(*_reference_log(4.0).split(0.7))
+    assert cl.i_lim == pytest.approx(4.0, rel=1e-12)  # the plateau's value is the limit itself
+    assert cl.reasons() == []
+    assert 0.05 < cl.clipped < 0.4 and cl.held_clipped > 0.0 and cl.held_beyond == 0.0
+    # no limit: the largest value occurs once per hold (4 samples, like any other value)
+    free = fit_current_limit(*_reference_log(math.inf).split(0.7))
+    assert free.dominance == pytest.approx(1.0) and free.reasons() != []
+    # the declared i_max reached: part of the twin, not an effect
+    assert any("declared i_max" in r for r in fit_current_limit(*_reference_log(4.0, i_max=4.0).split(0.7)).reasons())
+    # a quantized reference (0.5 A steps, the largest level reached often) is no clip: the
+    # plateau must dominate every other level by PLATEAU_DOMINANCE (10x); here ~2x
+    q = fit_current_limit(*_reference_log(math.inf, quantum=0.5).split(0.7))
+    assert q.dominance < 10 and q.reasons() != []
+    # a held-out part beyond the training's peak refutes the limit
+    tr, he = _reference_log(4.0).split(0.7)
+    ref = np.array(he.columns["i_q_ref"])
+    ref[10] = 4.5
+    he = AxisLog.from_arrays(he.t, {**he.columns, "i_q_ref": ref}, he.meta)
+    assert fit_current_limit(tr, he).held_beyond > 0 and fit_current_limit(tr, he).reasons() != []
+
+
+def test_coulomb_and_stribeck_kept_together_are_one_stribeck_law():
+    assert with_effect([], "coulomb_friction") == (["coulomb_friction"], "")
+    names, note = with_effect(["coulomb_friction", "gravity"], "stribeck_friction")
+    assert names == ["stribeck_friction", "gravity"] and "stribeck_friction" in note
+    assert with_effect(["stribeck_friction"], "coulomb_friction")[0] == ["stribeck_friction"]
+    assert with_effect(["coulomb_friction"], "gravity") == (["coulomb_friction", "gravity"], "")
+
+
+def test_a_resonance_fitted_at_the_scans_edge_is_no_resonance():
+    ctx = Context(dt=1e-3, dt_log=1e-3, fc=50.0, channel="i_q", v_scale=1.0, pos_lo=0.0, pos_hi=1.0, J=1e-3,
+                  effort_scale=1.0, to_link=1.0, joint_type="revolute")
+    cand = FlexibilityCandidate()
+    edges = {"zeta_top": 0.15, "zeta_bottom": 0.01, "f_top": 75.0}  # as resonance_scan records its grid
+
+    def at(f, z):
+        form = resonance_form(ctx, f, z, 120)
+        return replace(form, scan_value={**form.scan_value, **edges})
+    assert cand.scan_reasons(at(40.0, 0.04)) == []  # inside the grid: a resolved resonance
+    assert "broad trend" in cand.scan_reasons(at(40.0, 0.15))[0]
+    assert "a line" in cand.scan_reasons(at(40.0, 0.01))[0]
+    assert "beyond the band" in cand.scan_reasons(at(75.0, 0.04))[0]

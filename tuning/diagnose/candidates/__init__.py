@@ -9,7 +9,8 @@ from tuning.diagnose.candidates.base import Candidate
 from tuning.diagnose.candidates.cogging import CoggingCandidate
 from tuning.diagnose.candidates.delay import DelayCandidate
 from tuning.diagnose.candidates.flexibility import FlexibilityCandidate
-from tuning.diagnose.candidates.friction import FRICTION_FORMS, CoulombCandidate, StribeckCandidate, friction_choice
+from tuning.diagnose.candidates.friction import (FRICTION_FORMS, CoulombCandidate, StribeckCandidate, friction_choice,
+                                               with_effect)
 from tuning.diagnose.candidates.gravity import GravityCandidate
 from tuning.diagnose.candidates.saturation import SaturationCandidate
 from twin.effects import EFFECT_NAMES
@@ -19,7 +20,7 @@ _BY_NAME = {c.effect: c for c in (CoulombCandidate(), StribeckCandidate(), Backl
                                   FlexibilityCandidate())}
 CANDIDATES: dict[str, Candidate] = {name: _BY_NAME[name] for name in EFFECT_NAMES}  # every effect has one
 
-__all__ = ["CANDIDATES", "Candidate", "FRICTION_FORMS", "friction_choice", "try_effect"]
+__all__ = ["CANDIDATES", "Candidate", "FRICTION_FORMS", "friction_choice", "try_effect", "with_effect"]
 
 
 def try_effect(effect: str, ctx, ev, selected: list, current, rule, notes: list) -> tuple:

@@ -68,7 +68,8 @@ def resonance_scan(ctx: Context, ev: Evaluator, selected: list[Form], current: S
     if best is None:
         raise DataError("no load resonance with a positive load inertia fits the training residual")
     f = resonance_form(ctx, best[1], best[2], grid.size * len(zetas))
-    return replace(f, scan_value={**f.scan_value, "zeta_top": zetas[-1]}), None
+    return replace(f, scan_value={**f.scan_value, "zeta_top": zetas[-1], "zeta_bottom": zetas[0],
+                                  "f_top": float(grid[-1])}), None
 
 
 def try_flexibility(ctx, ev, selected, current: Scored, rule: SignificanceRule, notes: list):
@@ -103,6 +104,9 @@ def try_flexibility(ctx, ev, selected, current: Scored, rule: SignificanceRule, 
         reasons.append(f"damping ratio at its bound {ZETA_BOUNDS[1]:g}: a broad trend, not a resonance peak")
     if e.zeta <= AT_LOWER_BOUND * ZETA_BOUNDS[0]:
         reasons.append(f"damping ratio at its bound {ZETA_BOUNDS[0]:g}: a line, not a load resonance")
+    if e.f_load >= AT_UPPER_BOUND * e.band[1]:
+        reasons.append(f"load frequency at the band's top edge {e.band[1]:.4g} Hz: a trend beyond the band, "
+                       "not a resonance within it")
     if e.rho >= AT_UPPER_BOUND * RHO_BOUNDS[1]:
         reasons.append(f"J_load / J at its bound {RHO_BOUNDS[1]:g}: no motor left to resonate against")
     # the matched J (the gap's band) lies between the motor's J (1 - rho) and the total J: a
@@ -140,14 +144,22 @@ class FlexibilityCandidate(ChannelCandidate):
         return resonance_scan(ctx, ev, selected, current)
 
     def scan_reasons(self, form):
-        """A damping ratio at the grid's top: a broad trend, not a resonance peak."""
-        top = form.scan_value.get("zeta_top")
-        if top is not None and form.scan_value["zeta"] >= top:
-            # as on the evidence band: a fit at the damping grid's top is a broad trend, not a
-            # peak (measured-current logs, u_q and i_q_ref dropped: backlash, cogging and delay
-            # logs were taken for 47-127 Hz "compliances" at 23-50 %, every one at zeta 0.15)
-            return [f"damping ratio at the scan's top {top:g}: a broad trend, not a resonance peak"]
-        return []
+        """A fit at the scan's edge is no resolved resonance (as on the evidence band): damping
+        at the grid's top, a broad trend; at its bottom, a line; the load frequency at the
+        grid's top, a trend beyond the band."""
+        sv, out = form.scan_value, []
+        top = sv.get("zeta_top")
+        if top is not None and sv["zeta"] >= top:
+            # measured-current logs, u_q and i_q_ref dropped: backlash, cogging and delay logs
+            # were taken for 47-127 Hz "compliances" at 23-50 %, every one at zeta 0.15
+            out.append(f"damping ratio at the scan's top {top:g}: a broad trend, not a resonance peak")
+        bottom = sv.get("zeta_bottom")
+        if bottom is not None and sv["zeta"] <= bottom:
+            out.append(f"damping ratio at the scan's bottom {bottom:g}: a line, not a load resonance")
+        f_top = sv.get("f_top")
+        if f_top is not None and sv["f_load_hz"] >= AT_UPPER_BOUND * f_top:
+            out.append(f"load frequency at the scan's top {f_top:.4g} Hz: a trend beyond the band, not a resonance")
+        return out
 
     def judge(self, ctx, ev, selected, current, rule, notes):
         """See :class:`~tuning.diagnose.candidates.base.Candidate`."""

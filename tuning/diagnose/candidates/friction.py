@@ -85,6 +85,22 @@ def friction_choice(winners: list) -> tuple:
     return strib if strib[0].params.get("excess_supported", 0.0) > 0 else coul
 
 
+def with_effect(names: list[str], effect: str) -> tuple[list[str], str]:
+    """The selected effect names once forward selection kept ``effect`` on top of ``names``,
+    and a note ('' when nothing merged). Coulomb and Stribeck friction are one friction law:
+    Stribeck kept on top of Coulomb means its speed dependence removed a significant part of
+    the held-out gap the constant level left (the rule on that round), and Coulomb on top of
+    Stribeck adds a level to the same law; either way the law is Stribeck's, named once, where
+    the first one stood."""
+    if effect in FRICTION_FORMS:
+        other = next((n for n in names if n in FRICTION_FORMS and n != effect), None)
+        if other is not None:
+            merged = [("stribeck_friction" if n == other else n) for n in names]
+            return merged, (f"{effect} kept on top of {other}: one friction law with a speed-dependent "
+                            "excess, reported as stribeck_friction")
+    return names + [effect], ""
+
+
 @dataclass(frozen=True)
 class StribeckExcess:
     """The Stribeck excess judged against Coulomb friction (``stribeck_excess``).

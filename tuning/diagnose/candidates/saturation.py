@@ -1,5 +1,6 @@
-"""The saturation candidate: a voltage limit judged on the voltage equation when the log has
-one (``u_q`` is logged BEFORE the inverter's limit, axis-log spec: the applied voltage is
+"""The saturation candidate: a current limit below the declared ``i_max`` when the speed
+loop's output ``i_q_ref`` plateaus there (``CurrentLimit``); a voltage limit judged on the
+voltage equation when the log has one (``u_q`` is logged BEFORE the inverter's limit, axis-log spec: the applied voltage is
 clip(u_q), and the R-L equation fits better with it where |u_q| exceeds the limit), else the
 effort channel clipped at a scanned limit (a current limit), or on the command channel the
 replayed loop's voltage clipped (scanned and refined)."""
@@ -18,8 +19,9 @@ from tuning.diagnose.command import command_view
 from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
 from tuning.diagnose.forms import Context, Form
 from tuning.diagnose.result import CandidateResult
-from tuning.diagnose.rules import (SATURATION_QUANTILES, VOLTAGE_LIMIT_CLIPPED, VOLTAGE_LIMIT_FRACTIONS,
-                                   VOLTAGE_LIMIT_LOGGED, VOLTAGE_LIMIT_QUANTILES, SignificanceRule)
+from tuning.diagnose.rules import (PLATEAU_DOMINANCE, PLATEAU_MAX_SHARE, PLATEAU_RTOL, SATURATION_QUANTILES,
+                                   VOLTAGE_LIMIT_CLIPPED, VOLTAGE_LIMIT_FRACTIONS, VOLTAGE_LIMIT_LOGGED,
+                                   VOLTAGE_LIMIT_QUANTILES, SignificanceRule)
 from tuning.diagnose.signals import decimate_log, filled, with_channel
 from twin.metrics import rms
 from twin.axislog import AxisLog
@@ -220,6 +222,91 @@ def try_voltage_limit(ctx, ev, selected, current: Scored, rule: SignificanceRule
     return res, sc, form
 
 
+@dataclass(frozen=True)
+class CurrentLimit:
+    """Saturation evidence from the speed loop's output: ``i_q_ref`` (the current reference the
+    speed loop computed, axis-log spec) clipped at +-i_lim below the declared ``i_max``.
+
+    A computed reference has no noise: unclipped, it takes one value at a time and repeats it
+    only while held between speed-loop updates (or by its quantization). Clipped, it sits at
+    exactly its largest |value| for a share of the log. Nothing in the mechanics shows a current
+    limit (the current that flowed moved the axis: the effort channel is consistent with it);
+    the speed loop's output does. The training part gives i_lim (its largest |i_q_ref|); the
+    held-out part must not exceed it (one sample beyond refutes the limit).
+
+    i_lim: the limit [A]; clipped: share of the training samples at it [-]; dominance: the
+    samples at it over the most repeated other value's count [-]; declared: the declared
+    ``controller.i_max`` [A] (None: none declared); held_clipped, held_beyond: shares of the
+    held-out samples at and beyond it [-].
+    """
+
+    i_lim: float
+    clipped: float
+    dominance: float
+    declared: float | None
+    held_clipped: float
+    held_beyond: float
+
+    def reasons(self) -> list[str]:
+        """Why the plateau is no undeclared current limit ([] when it is one)."""
+        out = []
+        if self.declared is not None and self.i_lim >= self.declared * (1.0 - PLATEAU_RTOL):
+            out.append(f"i_q_ref peaks at the declared i_max {self.declared:.4g} A (part of the twin)")
+        if not VOLTAGE_LIMIT_CLIPPED <= self.clipped < PLATEAU_MAX_SHARE:
+            out.append(f"{self.clipped:.1%} of i_q_ref at its peak {self.i_lim:.4g} A: no clip")
+        if self.dominance < PLATEAU_DOMINANCE:
+            out.append(f"its peak repeats only {self.dominance:.1f}x as often as other values")
+        if self.held_beyond > 0.0:
+            out.append(f"{self.held_beyond:.1%} of the held-out i_q_ref beyond {self.i_lim:.4g} A")
+        return out
+
+
+def fit_current_limit(train: AxisLog, held: AxisLog) -> CurrentLimit | None:
+    """The plateau of |i_q_ref| on training, checked on the held-out part (None: no i_q_ref, or
+    all zero)."""
+    if not (train.has("i_q_ref") and held.has("i_q_ref")):
+        return None
+    x = np.abs(np.asarray(train.columns["i_q_ref"], dtype=float))
+    x = x[np.isfinite(x)]
+    y = np.abs(np.asarray(held.columns["i_q_ref"], dtype=float))
+    y = y[np.isfinite(y)]
+    if x.size == 0 or y.size == 0 or not np.max(x) > 0:
+        return None
+    lim = float(np.max(x))
+    at = x >= lim * (1.0 - PLATEAU_RTOL)
+    counts = np.unique(x[~at], return_counts=True)[1]
+    decl = (train.meta.get("controller") or {}).get("i_max")
+    return CurrentLimit(lim, float(np.mean(at)), float(np.sum(at)) / max(int(counts.max()) if counts.size else 1, 1),
+                        None if decl is None else float(decl), float(np.mean(y >= lim * (1.0 - PLATEAU_RTOL))),
+                        float(np.mean(y > lim * (1.0 + PLATEAU_RTOL))))
+
+
+def try_current_limit(ev, selected, current: Scored, notes: list):
+    """Saturation from the speed loop's output (``CurrentLimit``): decisive when it holds (a
+    continuous reference cannot sit at one value below its declared limit), so it ranks first
+    (``evidence`` 1); the effort model is unchanged (the logged current already is what the
+    limit let through). Returns (CandidateResult, scored, form), or None when i_q_ref shows no
+    undeclared limit (the caller then tries the voltage limit)."""
+    cl = fit_current_limit(ev.raw_train, ev.raw_held)
+    if cl is None:
+        return None
+    why = cl.reasons()
+    if why:
+        if cl.clipped >= VOLTAGE_LIMIT_CLIPPED and cl.dominance >= PLATEAU_DOMINANCE:
+            notes.append("saturation: i_q_ref plateau not an undeclared current limit: " + "; ".join(why))
+        return None
+    form = Form("saturation", (), k=1, scanned=1, physical=lambda P: {"i_max": cl.i_lim},
+                scan_value={"i_max": cl.i_lim})
+    sc = ev.evaluate(selected + [form])
+    params = {"i_max": cl.i_lim, "clipped_share": cl.clipped, "held_clipped_share": cl.held_clipped,
+              "effort_reduction": 1.0 - sc.rms_held / current.rms_held if current.rms_held > 0 else 0.0}
+    notes.append(f"saturation: i_q_ref sits at {cl.i_lim:.4g} A on {cl.clipped:.1%} of training and "
+                 f"{cl.held_clipped:.1%} of held-out samples, below the declared i_max "
+                 f"({'none' if cl.declared is None else f'{cl.declared:.4g} A'}): an undeclared current limit")
+    return CandidateResult("saturation", params, sc.rms_held, params["effort_reduction"], True, None, None, "",
+                           evidence=1.0), sc, form
+
+
 class SaturationCandidate(ChannelCandidate):
     """Saturation: a voltage limit on the voltage equation when the log has one and it shows
     there; else the replayed loop's voltage limit on the command channel, else the channel's."""
@@ -228,6 +315,10 @@ class SaturationCandidate(ChannelCandidate):
 
     def judge(self, ctx, ev, selected, current, rule, notes):
         """See :class:`~tuning.diagnose.candidates.base.Candidate`."""
+        if not any(f.effect == "saturation" for f in selected):
+            out = try_current_limit(ev, selected, current, notes)
+            if out is not None:
+                return out
         if has_voltage_equation(ev.raw_train) and not any(f.effect == "saturation" for f in selected):
             try:
                 out = try_voltage_limit(ctx, ev, selected, current, rule, notes)
@@ -241,6 +332,11 @@ class SaturationCandidate(ChannelCandidate):
         """The best limit of a grid by training residual (None when the channel is all zero)."""
         if ev.loop is not None:
             return voltage_saturation_scan(ev, selected)
+        if ctx.channel == "i_q":
+            # the measured current is what flowed, limited or not, and the motion follows it:
+            # clipping it models no limit (it only trims the peaks the model misses, e.g. a
+            # play's impacts); a current limit shows on i_q_ref, a voltage limit on u_q (above)
+            return None, None
         raw = np.abs(np.asarray(ev.train.columns[ctx.channel], dtype=float))
         raw = raw[np.isfinite(raw)]
         qs = np.quantile(raw, SATURATION_QUANTILES)
