@@ -108,6 +108,10 @@ REPLAY_HAC_TAUS = 4.0
 """Bandwidth of the replay's HAC covariance in integrated autocorrelation times of its
 residual [-] (``tuning.match.effective_samples``): a replay's residual drifts with the
 trajectory, so the sandwich must reach several correlation times (coverage: docs/diagnosis.md)."""
+PSO_STALL_TOL = 1e-3
+"""The global stage stops when its best cost improved by less than this fraction over the
+last ``tuning.pso.STALL_ITERATIONS`` iterations [-]: it only finds the basin, the least
+squares after it find the optimum (bench/bench_match.py: figures with and without)."""
 STRUCTURE_GAIN = 0.5
 """Structure check: a candidate structure is named when the replay refitted with it leaves
 at most this share of the replay's cost [-] (it halves the gap, far beyond noise)."""
@@ -406,8 +410,10 @@ def _closed_loop(train: _Replay, window: _Replay, model: _Model, space: ParamSpa
     notes: list[str] = []
     if global_search:
         cost = _swarm_cost(model, window)
+        # the swarm holds the start point (the equation-error values where the log allows them):
+        # it only has to find a better basin, and stops once it stalls (``PSO_STALL_TOL``)
         res = pso(lambda xs: cost(space.physical_matrix(xs)), space.lo, space.hi, particles=particles,
-                  iterations=iterations, rng=rng, callback=callback)
+                  iterations=iterations, rng=rng, callback=callback, x0=space.to_vector(), tol=PSO_STALL_TOL)
         history = tuple(float(v) for v in res.history)
         z0 = np.log(space.physical_matrix(np.asarray(res.x)[None, :])[0])
     else:  # purely local: least squares from the nominal values (the baseline the PSO beats)

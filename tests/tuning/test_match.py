@@ -67,7 +67,9 @@ def test_closed_loop_recovers_from_10x_off(log, factor):
     assert err["B"] < 0.2, err
     assert res.method == "closed_loop" and res.channel == "speed"
     h = np.asarray(res.history)
-    assert h.size == 31 and np.all(np.diff(h) <= 0) and h[-1] < h[0]  # Figure 7: monotone best cost
+    # Figure 7: monotone best cost; the global stage stops once it stalls (tuning.match.PSO_STALL_TOL:
+    # < 0.1 % better over 10 iterations), after at least STALL_ITERATIONS moves
+    assert 11 <= h.size <= 31 and np.all(np.diff(h) <= 0) and h[-1] < h[0]
     # held-out (last 30 %, never seen by the fit) gap at the level of the training gap
     assert res.validation["nrmse"] < 3 * res.train["nrmse"] + 1e-3
     for k in TRUTH:  # intervals bracket the estimate and are positive

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize
 
-from tuning.diagnose.candidates.base import NOT_FITTED, ChannelCandidate, not_fitted
+from tuning.diagnose.candidates.base import NOT_FITTED, ChannelCandidate, not_applicable, not_fitted
 from tuning.diagnose.candidates.delay import has_voltage_equation, voltage_equation
 from tuning.diagnose.command import command_view
 from tuning.diagnose.evaluator import Evaluator, Scored, scan_forms
@@ -326,17 +326,19 @@ class SaturationCandidate(ChannelCandidate):
                 return not_fitted(self.effect, notes, exc, " on the voltage equation")
             if out is not None:
                 return out
+        if ev.loop is None and ctx.channel == "i_q":
+            return not_applicable(self.effect, "no limit shown: i_q_ref shows no plateau below the declared i_max "
+                                  "and the voltage equation no significant voltage limit (or the log lacks them); "
+                                  "the measured current is what flowed, limited or not")
         return super().judge(ctx, ev, selected, current, rule, notes)
 
     def forms(self, ctx, ev, selected, current):
         """The best limit of a grid by training residual (None when the channel is all zero)."""
         if ev.loop is not None:
             return voltage_saturation_scan(ev, selected)
-        if ctx.channel == "i_q":
-            # the measured current is what flowed, limited or not, and the motion follows it:
-            # clipping it models no limit (it only trims the peaks the model misses, e.g. a
-            # play's impacts); a current limit shows on i_q_ref, a voltage limit on u_q (above)
-            return None, None
+        # (on the measured current, ``judge`` stops before: that current is what flowed, limited
+        # or not, and the motion follows it; clipping it models no limit, it only trims the
+        # peaks the model misses, e.g. a play's impacts)
         raw = np.abs(np.asarray(ev.train.columns[ctx.channel], dtype=float))
         raw = raw[np.isfinite(raw)]
         qs = np.quantile(raw, SATURATION_QUANTILES)
