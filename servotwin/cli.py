@@ -20,6 +20,7 @@ from servotwin import __version__
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("tuning.demo", "Run the twin end to end on embedded defaults (SQLite, stand-in)."),
     "simulate": ("twin.simulate_cli", "Simulate a cascaded PI / FOPI speed step on a plant."),
+    "analyze": ("twin.analyze_cli", "Frequency response and margins of the speed and current loops."),
     "tune": ("tuning.tune_cli", "Tune PI-PI or FOPI-FOPI gains by ITAE (improved PSO)."),
     "match": ("tuning.match_cli", "Identify J, B, R, L of the twin from an axis log."),
     "diagnose": ("tuning.diagnose_cli", "Diagnose the sim-to-real gap of an axis log."),

@@ -74,6 +74,7 @@ BAD_INPUTS = {
 }
 
 SIM = ["simulate", "--plant", "paper", "--controller", "pi", "--gains", "10,1500,0.02,0.5", "--duration", "0.05"]
+ANALYZE = ["analyze", "--plant", "paper", "--controller", "pi", "--gains", "10,1500,0.0086,0.084"]
 TUNE = ["tune", "--plant", "paper", "--controller", "pi", "--particles", "4", "--iterations", "2", "--no-arm",
         "--quiet"]
 DEMO = ["demo", "--cycles", "5", "--payload-cycle", "2", "--particles", "4", "--iterations", "2",
@@ -87,6 +88,8 @@ CASES = [
     ("simulate-log-json-clash", SIM + ["--json", "run.json", "--log", "run.csv"], "run.json"),
     ("simulate-log-dir", SIM + ["--log", "DIR"], "DIR"),
     ("simulate-json-no-folder", SIM + ["--json", "nope/x.json"], "does not exist"),
+    ("analyze-json-proc", ANALYZE + ["--json", "/proc/x.json"], "--json /proc/x.json"),
+    ("analyze-json-ok-plot-dir", ANALYZE + ["--json", "ok.json", "--plot", "DIR"], "--plot DIR"),
     ("match-json-proc", ["match", "log.csv", "--quiet", "--json", "/proc/x.json"], "--json /proc/x.json"),
     ("match-json-dir", ["match", "log.csv", "--quiet", "--json", "DIR"], "is a folder"),
     ("diagnose-json-proc", ["diagnose", "log.csv", "--json", "/proc/x.json"], "--json /proc/x.json"),
