@@ -17,7 +17,8 @@ Every output path is checked before the work and all are written together at the
 
 The JSON of a single run: ``{"gains", "itae", "metrics": {"overshoot_pct", "peak_time_s",
 "settling_time_s", "rise_time_s"}, "evaluations", "wall_s", "history", "plant",
-"controller", "optimizer", "arm_verification": {...} or null}``; inf / NaN become null.
+"controller", "optimizer", "arm_verification": {...} or null, "analysis": {...}}`` (``analysis``: the
+tuned gains' margins, :meth:`twin.frequency.CascadeAnalysis.as_dict`); inf / NaN become null.
 """
 
 from __future__ import annotations
@@ -197,6 +198,7 @@ def run(args: argparse.Namespace) -> int:
     outputs = output_plan(args)
     from tuning.pso import METHODS
     from tuning.tune import TuningProblem, evaluate, search_space, tune_controller, verify_on_arm
+    from twin.frequency import analyze
     from twin.plants import get_plant
 
     if args.optimizer not in METHODS:
@@ -226,7 +228,8 @@ def run(args: argparse.Namespace) -> int:
             _plot_single(stage.path("--plot"), res, resp)
         if args.json is not None:
             stage.json("--json", {"format": "tune/1", **res.as_dict(), "arm_verification": arm, "seed": args.seed,
-                                  "step_rpm": args.step, "duration": args.duration, "dt": args.dt})
+                                  "step_rpm": args.step, "duration": args.duration, "dt": args.dt,
+                                  "analysis": analyze(plant, res.gains, args.dt).as_dict()})
     if args.plot is not None:
         print(f"figure: {args.plot}")
     if args.json is not None:
