@@ -294,5 +294,15 @@ def candidate_reductions(candidates: Sequence[Mapping]) -> bytes:
     return png(fig)
 
 
+def bode(analysis) -> bytes:
+    """Bode plots of both open loops of a ``twin.frequency.CascadeAnalysis``, margins marked (twin.bode)."""
+    from twin.bode import draw_bode
+
+    fig = _figure(11, 7)
+    draw_bode(fig, analysis)
+    return png(fig)
+
+
 __all__ = ["png", "image_png", "step_responses", "measured_steps", "convergence", "metrics_vs_paper", "params_with_intervals",
-           "signals", "gap_by_regime", "gap_by_position", "gap_by_frequency", "candidate_reductions"]
+           "signals", "gap_by_regime", "gap_by_position", "gap_by_frequency", "candidate_reductions", "bode"]
+

@@ -224,6 +224,44 @@ def _gain_units(speed_unit: str) -> dict[str, str]:
             "ki_s": f"A/({speed_unit} s^lambda)", "lambda_s": "-"}
 
 
+MARGIN_ROWS = (("gain_margin_db", "gain margin [dB]"), ("phase_margin_deg", "phase margin [deg]"),
+               ("gain_crossover_rad_s", "gain crossover [rad/s]"), ("phase_crossover_rad_s", "phase crossover [rad/s]"),
+               ("ms", "peak sensitivity Ms"), ("bandwidth_rad_s", "bandwidth -3 dB [rad/s]"),
+               ("phase_slope_deg_per_decade", "phase slope at crossover [deg/decade]"))
+LOOP_KEYS = (("speed_loop", "speed loop"), ("current_loop", "current loop"))
+
+
+def _analysis(plant: str, gains, dt: float):
+    """``twin.frequency.analyze`` of ``gains`` on the named plant at loop period ``dt`` [s]."""
+    from twin.frequency import analyze
+    from twin.plants import get_plant
+
+    return analyze(get_plant(plant), gains, dt)
+
+
+def _margins_items(data: Mapping, plant: str, gains, dt: float, label: str) -> list:
+    """Margins of both loops (from the JSON's ``analysis`` when it has one) and the Bode plot of ``gains``."""
+    try:
+        a = _analysis(plant, gains, dt)
+    except Exception as exc:  # a plant or gains that do not analyse here: say so, keep the rest
+        return [f"Frequency analysis not computed: {exc}"]
+    own = isinstance(data.get("analysis"), Mapping)
+    d = data["analysis"] if own else a.as_dict()
+
+    def cell(loop: str, key: str) -> Cell:
+        return num(data, f"analysis.{loop}.{key}") if own else text(fmt(d[loop].get(key)))
+
+    rows = [(text("stable"),) + tuple(text("yes" if d[lp].get("stable") else "UNSTABLE") for lp, _ in LOOP_KEYS)]
+    rows += [(text(name),) + tuple(cell(lp, key) for lp, _ in LOOP_KEYS) for key, name in MARGIN_ROWS]
+    src = "the JSON's analysis" if own else "re-analysed from the gains in the JSON"
+    items: list = [Table(f"frequency analysis of {label} ({src}; twin.frequency)",
+                         ("quantity",) + tuple(h for _, h in LOOP_KEYS), tuple(rows))]
+    items += [f"{h}: {n}" for lp, h in LOOP_KEYS for n in d[lp].get("notes") or ()]
+    items.append(Image(f"Bode plots of the open loops of {label}, margins marked (discrete loop at {dt:g} s; "
+                       "dashed: closed loop)", figures.bode(a)))
+    return items
+
+
 METRIC_ROWS = (("overshoot_pct", "overshoot [%]"), ("peak_time_s", "peak time [s]"),
                ("rise_time_s", "rise time [s]"), ("settling_time_s", "settling time [s] (2 %)"))
 
@@ -275,8 +313,38 @@ def tune_report(data: Mapping, *, source: str = "") -> Report:
                       figures.convergence({f"{ctrl} ({data.get('optimizer')})": data["history"]},
                                           title="convergence", ylabel="best cost (ITAE)")))
     sections.append(Section("Figures", tuple(figs)))
+    dt = float(data.get("dt") or 1e-4)
+    sections.append(Section("Frequency response and margins",
+                            tuple(_margins_items(data, plant, _gains_from_dict(data["gains"], ctrl), dt,
+                                                 f"the tuned {ctrl} gains"))))
     return Report(f"servotwin tune: {ctrl} on {plant}", f"{data.get('optimizer')}, {data.get('evaluations')} evaluations",
                   tuple(sections), source)
+
+
+def _table1_margins(rows: Sequence[Mapping], plant: str) -> Section:
+    """Margins of every Table 1 row on ``plant`` and the Bode plots of the optimized rows (re-analysed)."""
+    cols = (("speed_loop", "phase_margin_deg", "speed PM [deg]"), ("speed_loop", "gain_margin_db", "speed GM [dB]"),
+            ("speed_loop", "ms", "speed Ms"), ("speed_loop", "gain_crossover_rad_s", "speed crossover [rad/s]"),
+            ("speed_loop", "phase_slope_deg_per_decade", "speed phase slope [deg/dec]"),
+            ("current_loop", "phase_margin_deg", "current PM [deg]"), ("current_loop", "gain_margin_db", "current GM [dB]"))
+    trows, figs = [], []
+    for r in rows:
+        if r["plant"] != plant:
+            continue
+        try:
+            an = _analysis(plant, _gains_from_dict(r["gains"], r.get("controller")), 1e-4)
+            a = an.as_dict()
+        except Exception as exc:
+            figs.append(f"{r['row']}: not analysed ({exc})")
+            continue
+        trows.append((text(r["row"]),) + tuple(text(fmt(a[lp][k]) if a[lp]["stable"] else "unstable")
+                                               for lp, k, _ in cols))
+        if r["row"].startswith("opt-") and "ITAE only" not in r["row"]:
+            figs.append(Image(f"Bode plots of the open loops of {r['row']} on {plant}, margins marked (dashed: "
+                              "closed loop)", figures.bode(an)))
+    table = Table(f"margins of the Table 1 rows on {plant} (re-analysed from the gains; twin.frequency, 10 kHz)",
+                  ("row",) + tuple(h for _, _, h in cols), tuple(trows))
+    return Section(f"Frequency response and margins, plant {plant}", tuple([table] + figs))
 
 
 def _table1_report(data: Mapping, *, source: str) -> Report:
@@ -337,6 +405,7 @@ def _table1_report(data: Mapping, *, source: str) -> Report:
             figs.append(Image(f"PSO convergence on {plant} (like the paper's Figure 9)",
                               figures.convergence(hist, title=f"convergence, plant {plant}", ylabel="best cost (ITAE)")))
         sections.append(Section(f"Plant {plant}", tuple(items + figs)))
+        sections.append(_table1_margins(rows, plant))
     fit = data.get("init_fit") or {}
     budget = data.get("budget") or {}
     info = Table("how the rows were made", ("field", "value"), (

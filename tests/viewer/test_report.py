@@ -183,9 +183,13 @@ def test_tune_report_end_to_end(work, tune_json):
     assert _report(["--tune", str(tune_json), "--out", str(out)]) == 0
     page, text = _parse(out / "index.html")
     _check_self_contained(page, text)
-    assert _check_images(text, 2) == 2  # step response + convergence; a tune result holds no motion to render
+    # step response + convergence + Bode plots; a tune result holds no motion to render
+    assert _check_images(text, 3) == 3
+    margins = [f"analysis.{lp}.{k}" for lp in ("speed_loop", "current_loop")
+               for k in ("gain_margin_db", "phase_margin_deg", "gain_crossover_rad_s", "ms")]
     _check_numbers(page, data, ["itae", "metrics.overshoot_pct", "metrics.peak_time_s", "metrics.settling_time_s",
-                                "gains.kp_s", "gains.ki_s", "evaluations"])
+                                "gains.kp_s", "gains.ki_s", "evaluations"] + margins)
+    assert "Bode plots of the open loops" in text
     assert (out / rp.MARKER).is_file()
 
 
@@ -199,7 +203,8 @@ def test_table1_report_holds_the_paper_beside_the_twin(work):
     assert _report(["--tune", str(t1), "--out", str(out)]) == 0
     page, text = _parse(out / "index.html")
     _check_self_contained(page, text)
-    _check_images(text, 6)  # per plant: step responses, bars vs paper, convergence
+    _check_images(text, 10)  # per plant: step responses, bars vs paper, convergence, Bode of opt-IOPI and opt-FOPI
+    assert "margins of the Table 1 rows on paper" in text
     rows = data["rows"]
     required = [f"rows.{i}.metrics.{k}" for i in range(len(rows))
                 for k in ("overshoot_pct", "peak_time_s", "settling_time_s")]
