@@ -2,7 +2,7 @@
 
 ``servotwin analyze --plant P --controller pi|fopi --gains G [--dt 1e-4] [--json OUT]
 [--plot bode.png]``: the same plant / controller / gains conventions as ``servotwin
-simulate`` (:func:`twin.simulate_cli.parse_gains`). Prints a table of both loops
+simulate`` (:mod:`twin.gain_args`). Prints a table of both loops
 (:mod:`twin.frequency`), writes the ``analysis/1`` JSON and the Bode plot
 (:mod:`twin.bode`), both checked before the work and written together at the end
 (:class:`twin.outputs.OutputPlan`). An unstable loop is a result, not an error: exit 0,
@@ -17,7 +17,7 @@ import math
 
 from twin.errors import ParameterError
 from twin.outputs import OutputPlan
-from twin.simulate_cli import GAIN_ORDER, parse_gains
+from twin.gain_args import add_loop_arguments, parse_gains
 
 ROWS = (("stable", "stable", ""), ("gain_margin_db", "gain margin", "dB"), ("phase_margin_deg", "phase margin", "deg"),
         ("gain_crossover_rad_s", "gain crossover", "rad/s"), ("phase_crossover_rad_s", "phase crossover", "rad/s"),
@@ -27,12 +27,7 @@ ROWS = (("stable", "stable", ""), ("gain_margin_db", "gain margin", "dB"), ("pha
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options."""
-    from twin.plants import PLANT_NAMES
-
-    parser.add_argument("--plant", required=True, help="one of: " + ", ".join(PLANT_NAMES))
-    parser.add_argument("--controller", required=True, help="pi or fopi")
-    parser.add_argument("--gains", required=True,
-                        help=f"comma list, current loop first: pi {GAIN_ORDER['pi']}; fopi {GAIN_ORDER['fopi']}")
+    add_loop_arguments(parser)
     parser.add_argument("--dt", type=float, default=1e-4, help="loop period [s] (default 1e-4 = 10 kHz)")
     parser.add_argument("--json", dest="json_out", default=None, help="write the analysis/1 JSON here")
     parser.add_argument("--plot", dest="plot_out", default=None, help="write the Bode plot here (PNG, SVG, PDF)")

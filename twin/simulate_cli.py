@@ -12,19 +12,13 @@ import argparse
 import math
 
 from twin.errors import ParameterError
+from twin.gain_args import add_loop_arguments, parse_gains
 from twin.outputs import OutputPlan
-
-GAIN_ORDER = {"pi": "kp_i,ki_i,kp_s,ki_s", "fopi": "kp_i,ki_i,lambda_i,kp_s,ki_s,lambda_s"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options."""
-    from twin.plants import PLANT_NAMES
-
-    parser.add_argument("--plant", required=True, help="one of: " + ", ".join(PLANT_NAMES))
-    parser.add_argument("--controller", required=True, help="pi or fopi")
-    parser.add_argument("--gains", required=True,
-                        help=f"comma list, current loop first: pi {GAIN_ORDER['pi']}; fopi {GAIN_ORDER['fopi']}")
+    add_loop_arguments(parser)
     parser.add_argument("--step", type=float, default=400.0, help="speed step [rpm] (default 400)")
     parser.add_argument("--duration", type=float, default=0.5, help="simulated time [s] (default 0.5)")
     parser.add_argument("--dt", type=float, default=1e-4, help="loop period [s] (default 1e-4 = 10 kHz)")
@@ -36,23 +30,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              ".json file), e.g. '{\"bemf_feedforward\": true}' (default: the textbook cascade)")
     parser.add_argument("--u-max", dest="u_max", type=float, default=None,
                         help="inverter voltage limit on the applied voltage [V] (controller.u_max; default none)")
-
-
-def parse_gains(text: str, kind: str):
-    """``"a,b,c,d"`` -> CascadeGains of ``kind`` (ParameterError with the expected order)."""
-    from twin.params import CascadeGains
-
-    if kind not in GAIN_ORDER:
-        raise ParameterError(f"--controller {kind!r} unknown; valid options: pi, fopi")
-    parts = [p.strip() for p in str(text).split(",")]
-    try:
-        vals = [float(p) for p in parts]
-    except ValueError:
-        raise ParameterError(f"--gains {text!r} must be numbers separated by commas "
-                             f"({GAIN_ORDER[kind]})") from None
-    if any(not math.isfinite(v) for v in vals):
-        raise ParameterError(f"--gains {text!r} holds a non-finite value; give finite numbers ({GAIN_ORDER[kind]})")
-    return CascadeGains.from_list(vals, kind)
 
 
 def parse_structure(text: str | None, u_max: float | None, dt: float):

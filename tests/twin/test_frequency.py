@@ -21,7 +21,7 @@ from twin.errors import UnstableError
 
 DT = 1e-4
 PI_GAINS = [10.0, 1500.0, 0.0086, 0.084]            # init-IOPI of docs/table1.md (kp_i, ki_i, kp_s, ki_s)
-FOPI_GAINS = [10.0, 1500.0, 0.9, 0.011, 0.11, 0.5]  # opt-FOPI-like: speed gains at the scope's edge, lam_s 0.5
+FOPI_GAINS = [9.2032, 1741.9, 0.66236, 0.011128, 0.10975, 0.5]  # opt-FOPI of `tune --table1` (seed 0), paper plant
 
 
 # ----------------------------------------------------------------------------- python-control, built here
