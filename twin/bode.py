@@ -26,13 +26,13 @@ def _phase_deg(lw: np.ndarray) -> np.ndarray:
     return ph - 360.0 * math.floor((ph[0] + 270.0) / 360.0)       # first sample in [-270, 90)
 
 
-def _one_loop(ax_mag, ax_ph, name: str, open_loop, m: LoopMargins, dt: float) -> None:
+def _one_loop(ax_mag, ax_ph, name: str, open_loop, closed, m: LoopMargins, dt: float) -> None:
     w = frequency_grid(dt, per_decade=PLOT_POINTS_PER_DECADE)
     lw = open_loop(w)
     mag = 20.0 * np.log10(np.abs(lw))
     ph = _phase_deg(lw)
     ax_mag.semilogx(w, mag, lw=1.5, label="open loop |L|")
-    ax_mag.semilogx(w, 20.0 * np.log10(np.abs(lw / (1.0 + lw))), "--", lw=1.0, label="closed loop |T|")
+    ax_mag.semilogx(w, 20.0 * np.log10(np.abs(closed(w))), "--", lw=1.0, label="closed loop |T|")
     ax_ph.semilogx(w, ph, lw=1.5)
     ax_mag.axhline(0.0, color="k", lw=0.6)
     for ax in (ax_mag, ax_ph):
@@ -76,8 +76,8 @@ def draw_bode(fig, analysis: CascadeAnalysis, *, title: str | None = None) -> No
     """Draw the Bode plots of both loops of ``analysis`` on ``fig`` (a 2x2 grid of axes)."""
     axes = fig.subplots(2, 2, sharex="col")
     lp = analysis.loops
-    _one_loop(axes[0, 0], axes[1, 0], "speed", lp.speed_open, analysis.speed, lp.dt)
-    _one_loop(axes[0, 1], axes[1, 1], "current", lp.current_open, analysis.current, lp.dt)
+    _one_loop(axes[0, 0], axes[1, 0], "speed", lp.speed_open, lp.speed_closed, analysis.speed, lp.dt_speed)
+    _one_loop(axes[0, 1], axes[1, 1], "current", lp.current_open, lp.current_closed, analysis.current, lp.dt)
     g = lp.gains
     fig.suptitle(title or f"{lp.plant.name}, {g.kind}: " + ", ".join(f"{k} {v:.4g}" for k, v in g.as_dict().items()),
                  fontsize=9)

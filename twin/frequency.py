@@ -100,6 +100,58 @@ def fopi_state_space(g: FOPIGains, dt: float):
     return a, b[:, None], c[None, :], np.array([[dd]])
 
 
+@dataclass(frozen=True)
+class Timing:
+    """The linear part of a declared drive structure (:mod:`twin.structure`), as the kernel runs it.
+
+    Attributes:
+        ke: Back-EMF feed-forward gain [V/(speed unit)] (0 = none).
+        est: Speed estimate: 0 measured, 1 difference, 2 filtered difference.
+        a_lp: Low-pass factor of the filtered difference at the speed-loop rate [-].
+        ks: Speed loop every ks current-loop samples.
+        nd: Voltage delay [whole current-loop samples].
+        notes: What of the structure the linear model leaves out (quantization, clamps).
+    """
+
+    ke: float = 0.0
+    est: int = 0
+    a_lp: float = 1.0
+    ks: int = 1
+    nd: int = 0
+    notes: tuple[str, ...] = ()
+
+    @classmethod
+    def from_vector(cls, sv, plant: Plant, dt: float) -> "Timing":
+        """From the kernel's structure vector float64[8] (``DriveStructure.vector``), as ``_unpack`` reads it."""
+        from twin.structure import (S_DELAY, S_EST_COUNTS, S_EST_LOWPASS, S_EST_METHOD, S_FF_KE, S_I_INT_LIMIT,
+                                    S_SPEED_DIV, S_U_MAX)
+
+        sv = np.asarray(sv, dtype=np.float64)
+        ke = plant.c_emf / plant.b_e if math.isnan(sv[S_FF_KE]) else float(sv[S_FF_KE])
+        est, ks = int(sv[S_EST_METHOD]), int(sv[S_SPEED_DIV])
+        a_lp = 1.0 - math.exp(-2.0 * math.pi * sv[S_EST_LOWPASS] * dt * ks) if est == 2 else 1.0
+        notes = []
+        if sv[S_EST_COUNTS] > 0:
+            notes.append(f"encoder quantization ({sv[S_EST_COUNTS]:g} counts) is not in the linear model")
+        if math.isfinite(sv[S_I_INT_LIMIT]) or math.isfinite(sv[S_U_MAX]):
+            notes.append("the integrator clamp and the inverter limit are not in the linear model (small signal)")
+        return cls(ke, est, a_lp, ks, int(sv[S_DELAY]), tuple(notes))
+
+    def as_dict(self) -> dict:
+        """JSON-able: speed-loop divider, voltage delay [samples], estimate, feed-forward gain, notes."""
+        return {"speed_loop_divider": self.ks, "voltage_delay_samples": self.nd,
+                "speed_estimate": ("measured", "difference", "filtered_difference")[self.est],
+                "feedforward_ke": self.ke, "notes": list(self.notes)}
+
+    @property
+    def ff_in_current_loop(self) -> bool:
+        """The feed-forward follows w every current-loop sample (measured speed, ks = 1)."""
+        return self.ke != 0.0 and self.est == 0 and self.ks == 1
+
+
+TEXTBOOK_TIMING = Timing()
+
+
 def _plant_matrices(plant: Plant, dt: float):
     from twin.kernel import zoh_matrices
 
@@ -112,41 +164,96 @@ def _close(ag, bg, cg, ac, bc, cc, dc):
     return np.block([[ag - bg @ dc @ cg, bg @ cc], [-bc @ cg, ac]])
 
 
-def closed_loop_matrices(plant: Plant, gains: CascadeGains, dt: float):
-    """State matrices of the closed current loop and of the closed cascade (for their poles).
+def _fast_step(plant: Plant, gains: CascadeGains, dt: float, tm: Timing):
+    """One current-loop sample as x_f+ = F x_f + G [i_ref, w_fb] (i_ref, w_fb held by the speed loop).
+
+    x_f = [i, w, C_i states, the nd delayed voltages (newest first), dtheta]; as the
+    structured kernel row: u = C_i(i_ref - i) + ke w_fb, applied nd samples later through
+    the ZOH plant, dtheta += dt/2 (w + w+) (the trapezoid position since the last speed-loop
+    sample: what the speed estimate differences; the last state, so it can be dropped).
 
     Returns:
-        (A_current, A_cascade): current loop = plant (i, w) + C_i with i_ref as input;
-        cascade = plant + C_i + C_s with the speed reference as input.
+        (F, G, index): index maps "i", "w", "dtheta" to their positions in x_f.
     """
     phi, gam = _plant_matrices(plant, dt)
-    ai, bi, ci, di = fopi_state_space(gains.current, dt)
-    a_cur = _close(phi, gam, np.array([[1.0, 0.0]]), ai, bi, ci, di)
-    # inner closed loop, input i_ref, output w: x = [i, w, x_ci]
-    n_in = a_cur.shape[0]
-    b_in = np.concatenate([gam @ di, bi])            # i_ref enters like the error
-    c_w = np.zeros((1, n_in))
-    c_w[0, 1] = 1.0
-    as_, bs, cs, ds = fopi_state_space(gains.speed, dt)
-    a_cas = _close(a_cur, b_in, c_w, as_, bs, cs, ds)
-    return a_cur, a_cas
+    ac, bc, cc, dc = fopi_state_space(gains.current, dt)
+    nc, nd = ac.shape[0], tm.nd
+    nf = 2 + nc + nd + 1
+    ic, idl, ith = 2, 2 + nc, 2 + nc + nd
+    zi, zw = nf, nf + 1                                  # input columns of [x_f, i_ref, w_fb]
+
+    def unit(k):
+        r = np.zeros(nf + 2)
+        r[k] = 1.0
+        return r
+
+    e_i = unit(zi) - unit(0)
+    u = np.zeros(nf + 2)
+    u[ic:ic + nc] = cc[0]
+    u += dc[0, 0] * e_i + tm.ke * unit(zw)
+    u_app = unit(idl + nd - 1) if nd else u
+    t = np.zeros((nf, nf + 2))
+    t[0:2] = phi @ np.vstack([unit(0), unit(1)]) + gam @ u_app[None, :]
+    t[ic:ic + nc] = np.hstack([np.zeros((nc, 2)), ac, np.zeros((nc, nf - 2 - nc + 2))]) + bc @ e_i[None, :]
+    if nd:
+        t[idl] = u
+        for k in range(1, nd):
+            t[idl + k] = unit(idl + k - 1)
+    t[ith] = unit(ith) + 0.5 * dt * (unit(1) + t[1])
+    return t[:, :nf], t[:, nf:], {"i": 0, "w": 1, "dtheta": ith}
+
+
+def _lifted(f, g, index, tm: Timing, dt: float):
+    """The speed loop's plant at its own rate: i_ref -> speed estimate w_fb over ks current-loop samples.
+
+    X = [x_f, w_f (filtered difference only)]; at a speed-loop sample w_fb = M X (w; or
+    dtheta / (ks dt); or the low-pass of that), then dtheta restarts from 0 and ks
+    current-loop samples run with i_ref and w_fb held: X+ = A X + B i_ref; Cw X = w.
+
+    Returns:
+        (A, B, M, Cw).
+    """
+    nf, ks = f.shape[0], tm.ks
+    restart = np.eye(nf)
+    restart[index["dtheta"], index["dtheta"]] = 0.0
+    fk = np.linalg.matrix_power(f, ks) @ restart
+    acc = np.zeros_like(f)
+    p = np.eye(nf)
+    for _ in range(ks):
+        acc += p
+        p = p @ f
+    sg = acc @ g                                      # held inputs over ks samples
+    n = nf + (1 if tm.est == 2 else 0)
+    cw = _unit(n, index["w"])
+    diff = _unit(n, index["dtheta"]) / (ks * dt)
+    m = cw if tm.est == 0 else diff if tm.est == 1 else (1.0 - tm.a_lp) * _unit(n, nf) + tm.a_lp * diff
+    a = np.zeros((n, n))
+    a[:nf, :nf] = fk
+    a[:nf] += np.outer(sg[:, 1], m)                   # the feed-forward uses the held estimate
+    if tm.est == 2:
+        a[nf] = m                                     # w_f becomes this sample's estimate
+    b = np.zeros((n, 1))
+    b[:nf, 0] = sg[:, 0]
+    return a, b, m[None, :], cw[None, :]
+
+
+def _unit(n, k):
+    r = np.zeros(n)
+    r[k] = 1.0
+    return r
 
 
 # ----------------------------------------------------------------------------- responses
-def _fopi_response(g: FOPIGains, dt: float, w: np.ndarray) -> np.ndarray:
-    """C(exp(j w dt)) of the kernel's FOPI (section form, never expanded)."""
-    a, b, c, d = fopi_state_space(g, dt)
-    return _ss_response(a, b, c, d, dt, w)
-
-
 def _ss_response(a, b, c, d, dt, w):
+    """c (zI - a)^-1 b + d at z = exp(j w dt) (SISO; ``d`` a 1x1 array or 0)."""
     z = np.exp(1j * np.asarray(w, dtype=np.float64) * dt)
     n = a.shape[0]
+    dd = complex(np.asarray(d).reshape(-1)[0]) if np.size(d) else 0.0
     if n == 0:
-        return np.full(z.shape, complex(d[0, 0]))
+        return np.full(z.shape, dd)
     m = z[:, None, None] * np.eye(n)[None] - a[None]
     x = np.linalg.solve(m, np.broadcast_to(b, (z.size, n, 1)).astype(complex))
-    return (c @ x)[:, 0, 0] + d[0, 0]
+    return (c @ x)[:, 0, 0] + dd
 
 
 def _plant_response(phi, gam, dt, w):
@@ -158,45 +265,67 @@ def _plant_response(phi, gam, dt, w):
     return (a22 * g0 - a12 * g1) / det, (-a21 * g0 + a11 * g1) / det
 
 
-@dataclass(frozen=True)
 class Loops:
     """The frequency responses of both loops of one plant / gain set (callables of w [rad/s]).
 
+    Args:
+        plant, gains: What is analysed.
+        dt: Current-loop period [s].
+        timing: The declared structure's linear part (default: the textbook cascade).
+
     Attributes:
-        plant, gains, dt: What was analysed; dt the loop period [s].
+        dt_speed: Speed-loop period ks dt [s].
     """
 
-    plant: Plant
-    gains: CascadeGains
-    dt: float
-
-    def __post_init__(self) -> None:
-        phi, gam = _plant_matrices(self.plant, self.dt)
-        object.__setattr__(self, "_phi", phi)
-        object.__setattr__(self, "_gam", gam)
+    def __init__(self, plant: Plant, gains: CascadeGains, dt: float, timing: Timing = TEXTBOOK_TIMING) -> None:
+        self.plant, self.gains, self.dt, self.timing = plant, gains, float(dt), timing
+        self.dt_speed = self.dt * timing.ks
+        self._phi, self._gam = _plant_matrices(plant, dt)
+        self._ci = fopi_state_space(gains.current, dt)
+        self._cs = fopi_state_space(gains.speed, self.dt_speed)
+        self._f, self._g, self._idx = _fast_step(plant, gains, dt, timing)
+        self._a, self._b, self._m, self._cw = _lifted(self._f, self._g, self._idx, timing, dt)
 
     def current_open(self, w) -> np.ndarray:
-        """L_i = C_i P_iu [-] (V/A x A/V)."""
-        p_iu, _ = _plant_response(self._phi, self._gam, self.dt, np.atleast_1d(w))
-        return _fopi_response(self.gains.current, self.dt, np.atleast_1d(w)) * p_iu
+        """L_i = C_i z^-nd P_iu [-] (V/A x A/V); with a per-sample feed-forward ke w: / (1 - ke z^-nd P_wu)."""
+        w = np.atleast_1d(np.asarray(w, dtype=np.float64))
+        p_iu, p_wu = _plant_response(self._phi, self._gam, self.dt, w)
+        delay = np.exp(-1j * w * self.dt * self.timing.nd)
+        li = _ss_response(*self._ci, self.dt, w) * delay * p_iu
+        if self.timing.ff_in_current_loop:
+            li = li / (1.0 - self.timing.ke * delay * p_wu)
+        return li
 
     def inner(self, w) -> np.ndarray:
-        """G_wi = w / i_ref with the current loop closed [speed unit/A]."""
-        w = np.atleast_1d(w)
-        p_iu, p_wu = _plant_response(self._phi, self._gam, self.dt, w)
-        ci = _fopi_response(self.gains.current, self.dt, w)
-        return p_wu * ci / (1.0 + ci * p_iu)
+        """i_ref -> speed estimate at the speed-loop rate, current loop closed [speed unit/A]."""
+        return _ss_response(self._a, self._b, self._m, 0.0, self.dt_speed, w)
 
     def speed_open(self, w) -> np.ndarray:
-        """L_s = C_s G_wi [-] (A/speed unit x speed unit/A)."""
-        w = np.atleast_1d(w)
-        return _fopi_response(self.gains.speed, self.dt, w) * self.inner(w)
+        """L_s = C_s x inner [-] (A/speed unit x speed unit/A), at the speed-loop rate."""
+        w = np.atleast_1d(np.asarray(w, dtype=np.float64))
+        return _ss_response(*self._cs, self.dt_speed, w) * self.inner(w)
 
-    def open_loop(self, loop: str):
-        """The open-loop callable of ``loop`` ("speed" or "current")."""
-        if loop not in LOOPS:
-            raise ParameterError(f"loop {loop!r} unknown; valid options: {', '.join(LOOPS)}")
-        return self.speed_open if loop == "speed" else self.current_open
+    def speed_closed(self, w) -> np.ndarray:
+        """Reference -> true speed w at the speed-loop samples (= L_s/(1+L_s) for a measured speed)."""
+        w = np.atleast_1d(np.asarray(w, dtype=np.float64))
+        cs = _ss_response(*self._cs, self.dt_speed, w)
+        g_w = _ss_response(self._a, self._b, self._cw, 0.0, self.dt_speed, w)
+        return cs * g_w / (1.0 + self.speed_open(w))
+
+    def current_closed(self, w) -> np.ndarray:
+        """i_ref -> i with the speed loop open: L_i/(1+L_i)."""
+        li = self.current_open(w)
+        return li / (1.0 + li)
+
+    def closed_loop_matrices(self):
+        """(A_current, A_cascade): state matrices of the closed current loop (current-loop rate) and of
+        the closed cascade (speed-loop rate); their eigenvalues are the closed-loop poles."""
+        k = self._idx["dtheta"]                       # the position increment feeds nothing back here
+        a_cur = self._f[:k, :k].copy()
+        if self.timing.ff_in_current_loop:
+            a_cur[:, self._idx["w"]] += self._g[:k, 1]
+        as_, bs, cs, ds = self._cs
+        return a_cur, _close(self._a, self._b, self._m, as_, bs, cs, ds)
 
 
 LOOPS = ("speed", "current")
@@ -254,7 +383,8 @@ def frequency_grid(dt: float, w_min: float = W_MIN, per_decade: int = POINTS_PER
 def _brent(f, a: float, b: float) -> float:
     from scipy.optimize import brentq
 
-    x = brentq(lambda v: float(np.real(f(np.array([math.exp(v)])))), math.log(a), math.log(b), xtol=1e-13, rtol=1e-14)
+    x = brentq(lambda v: float(np.real(np.ravel(f(np.array([math.exp(v)])))[0])), math.log(a), math.log(b),
+               xtol=1e-13, rtol=1e-14)
     return math.exp(float(x))
 
 
@@ -274,7 +404,7 @@ def _crossings(open_loop, w: np.ndarray, lw: np.ndarray):
     return gc, pc
 
 
-def margins(open_loop, a_closed: np.ndarray, dt: float, *, w_min: float = W_MIN,
+def margins(open_loop, a_closed: np.ndarray, dt: float, *, closed=None, w_min: float = W_MIN,
             open_loop_unstable: str | None = None) -> LoopMargins:
     """Margins of one loop from its open-loop response and its closed-loop state matrix.
 
@@ -283,6 +413,7 @@ def margins(open_loop, a_closed: np.ndarray, dt: float, *, w_min: float = W_MIN,
         a_closed: Closed-loop state matrix (its eigenvalues are the closed-loop poles).
         dt: Loop period [s].
         w_min: Lowest analysed frequency [rad/s].
+        closed: Callable w -> the closed loop's response for the bandwidth (default L/(1+L)).
         open_loop_unstable: Why the open loop has unstable poles (then no margins), or None.
     """
     rho = float(np.max(np.abs(np.linalg.eigvals(a_closed))))
@@ -319,13 +450,16 @@ def margins(open_loop, a_closed: np.ndarray, dt: float, *, w_min: float = W_MIN,
                          "phase margin, gain crossover and phase slope null")
     s = np.abs(1.0 / (1.0 + lw))
     res.ms = _peak(lambda x: abs(1.0 / (1.0 + open_loop(np.array([x]))[0])), w, s)
-    t = np.abs(lw / (1.0 + lw))
+    if closed is None:
+        def closed(x):
+            lx = open_loop(x)
+            return lx / (1.0 + lx)
+    t = np.abs(closed(w))
     level = t[0] / math.sqrt(2.0)
     below = np.nonzero(t < level)[0]
     if below.size and below[0] > 0:
         k = int(below[0])
-        res.bandwidth_rad_s = _brent(lambda x: abs(open_loop(x)[0] / (1.0 + open_loop(x)[0])) - level,
-                                     w[k - 1], w[k])
+        res.bandwidth_rad_s = _brent(lambda x: np.abs(closed(x)) - level, w[k - 1], w[k])
         back = np.nonzero(t[k:] >= level)[0]
         if back.size:
             res.notes.append(f"the closed loop dips below -3 dB at {res.bandwidth_rad_s:.4g} rad/s and comes back "
@@ -362,35 +496,58 @@ class CascadeAnalysis:
         """The ``analysis/1`` JSON (format, plant, controller, gains, speed_loop, current_loop)."""
         p, g = self.loops.plant, self.loops.gains
         return {"format": "analysis/1", "plant": p.name, "controller": g.kind, "gains": g.as_dict(),
-                "speed_unit": p.speed_unit, "dt": self.loops.dt,
+                "speed_unit": p.speed_unit, "dt": self.loops.dt, "timing": self.loops.timing.as_dict(),
                 "speed_loop": self.speed.as_dict(), "current_loop": self.current.as_dict()}
 
 
-def analyze(plant: Plant, gains: CascadeGains, dt: float = 1e-4) -> CascadeAnalysis:
-    """Frequency analysis of the kernel's textbook cascade (module docstring).
+def analyze(plant: Plant, gains: CascadeGains, dt: float = 1e-4, *, structure=None) -> CascadeAnalysis:
+    """Frequency analysis of the cascade the kernel runs (module docstring).
 
     Args:
         plant: A coefficient-form plant (:func:`twin.plants.get_plant`).
         gains: Cascade gains (speed-loop gains per plant speed unit).
-        dt: Period of both loops [s].
+        dt: Current-loop period [s] (and the speed loop's, unless the structure slows it).
+        structure: A :class:`twin.structure.DriveStructure` (checked against dt, as
+            :func:`twin.simulate.simulate` does), or None: the textbook cascade.
 
     Raises:
-        ParameterError: not a Plant / CascadeGains, or dt not a finite positive step.
+        ParameterError: not a Plant / CascadeGains, dt not a finite positive step, or a
+            non-textbook structure on a plant whose speed is not in rad/s.
     """
+    import dataclasses
+
+    from twin.structure import DriveStructure
+
     if not isinstance(plant, Plant):
         raise ParameterError(f"plant must be a twin.plants.Plant, got {type(plant).__name__}")
     if not isinstance(gains, CascadeGains):
         raise ParameterError(f"gains must be a twin.params.CascadeGains, got {type(gains).__name__}")
     if not (isinstance(dt, (int, float)) and 0.0 < dt <= 0.01):
         raise ParameterError(f"dt = {dt!r} s is outside (0, 0.01]; use e.g. 1e-4 (10 kHz)")
-    loops = Loops(plant, gains, float(dt))
-    a_cur, a_cas = closed_loop_matrices(plant, gains, dt)
+    timing = TEXTBOOK_TIMING
+    if structure is not None:
+        if not isinstance(structure, DriveStructure):
+            raise ParameterError(f"structure must be a twin.structure.DriveStructure, got {type(structure).__name__}")
+        structure = dataclasses.replace(structure, dt=float(dt))       # checks speed_loop_dt, lowpass_hz
+        if not structure.is_textbook and plant.speed_unit != "rad/s":
+            raise ParameterError(f"a drive structure needs a plant with speed in rad/s; {plant.name!r} runs in "
+                                 f"{plant.speed_unit}")
+        sv = structure.vector(dt, ke=plant.motor.Ke if plant.motor is not None else None)
+        timing = Timing.from_vector(sv, plant, float(dt))
+    loops = Loops(plant, gains, float(dt), timing)
+    a_cur, a_cas = loops.closed_loop_matrices()
     cur = margins(loops.current_open, a_cur, dt)
-    spd = margins(loops.speed_open, a_cas, dt, open_loop_unstable=None if cur.stable else (
-        "the current loop is unstable, so the speed loop's open loop has unstable poles: no margins "
-        "(classical margins assume a stable open loop)"))
+    spd = margins(loops.speed_open, a_cas, loops.dt_speed, closed=loops.speed_closed,
+                  open_loop_unstable=None if cur.stable else (
+                      "the current loop is unstable, so the speed loop's open loop has unstable poles: no margins "
+                      "(classical margins assume a stable open loop)"))
+    for n in timing.notes:
+        spd.notes.append(n)
+    if timing.ke != 0.0 and not timing.ff_in_current_loop:
+        cur.notes.append("the back-EMF feed-forward uses the speed loop's held estimate: in the current-loop "
+                         "analysis it is an outside signal (it is inside the speed loop's)")
     return CascadeAnalysis(loops, spd, cur)
 
 
-__all__ = ["W_MIN", "POINTS_PER_DECADE", "LOOPS", "Loops", "LoopMargins", "CascadeAnalysis", "analyze",
-           "margins", "frequency_grid", "fopi_state_space", "closed_loop_matrices"]
+__all__ = ["W_MIN", "POINTS_PER_DECADE", "LOOPS", "Loops", "Timing", "LoopMargins", "CascadeAnalysis", "analyze",
+           "margins", "frequency_grid", "fopi_state_space"]
