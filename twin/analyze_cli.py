@@ -1,8 +1,8 @@
 """``servotwin analyze``: frequency response and margins of the speed and current loops.
 
-``servotwin analyze --plant P --controller pi|fopi --gains G [--dt 1e-4] [--json OUT]
-[--plot bode.png]``: the same plant / controller / gains conventions as ``servotwin
-simulate`` (:mod:`twin.gain_args`). Prints a table of both loops
+``servotwin analyze --plant P --controller pi|fopi --gains G [--dt 1e-4] [--structure JSON]
+[--u-max V] [--json OUT] [--plot bode.png]``: the same plant / controller / gains / structure
+conventions as ``servotwin simulate`` (:mod:`twin.cli_args`). Prints a table of both loops
 (:mod:`twin.frequency`), writes the ``analysis/1`` JSON and the Bode plot
 (:mod:`twin.bode`), both checked before the work and written together at the end
 (:class:`twin.outputs.OutputPlan`). An unstable loop is a result, not an error: exit 0,
@@ -17,7 +17,7 @@ import math
 
 from twin.errors import ParameterError
 from twin.outputs import OutputPlan
-from twin.gain_args import add_loop_arguments, parse_gains
+from twin.cli_args import add_loop_arguments, add_structure_arguments, parse_gains, parse_structure
 
 ROWS = (("stable", "stable", ""), ("gain_margin_db", "gain margin", "dB"), ("phase_margin_deg", "phase margin", "deg"),
         ("gain_crossover_rad_s", "gain crossover", "rad/s"), ("phase_crossover_rad_s", "phase crossover", "rad/s"),
@@ -29,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options."""
     add_loop_arguments(parser)
     parser.add_argument("--dt", type=float, default=1e-4, help="loop period [s] (default 1e-4 = 10 kHz)")
+    add_structure_arguments(parser)
     parser.add_argument("--json", dest="json_out", default=None, help="write the analysis/1 JSON here")
     parser.add_argument("--plot", dest="plot_out", default=None, help="write the Bode plot here (PNG, SVG, PDF)")
 
@@ -63,9 +64,12 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.dt) and 0.0 < args.dt <= 0.01):
         raise ParameterError(f"--dt = {args.dt!r} s is outside (0, 0.01]; use e.g. 1e-4 (10 kHz)")
     outputs = OutputPlan().file("--json", args.json_out).file("--plot", args.plot_out).check()
+    structure = parse_structure(args.structure, args.u_max, args.dt)
     plant = get_plant(args.plant)
+    if hasattr(plant, "drive_dt") and structure is not None:
+        raise ParameterError("--structure / --u-max: the arm plant runs its own drive; use another --plant")
     dt = float(getattr(plant, "drive_dt", args.dt))      # the MuJoCo arm runs its drive at its own period
-    result = analyze(plant, gains, dt)
+    result = analyze(plant, gains, dt, structure=structure)
     data = result.as_dict()
     if hasattr(plant, "drive_dt"):
         data["notes"] = [f"arm: the rigid coefficient-form reduction of axis 4 at its pose, at the arm's drive "

@@ -1,7 +1,7 @@
 """Frequency response and stability margins of the discrete cascade the kernel runs.
 
-The loop is the textbook cascade of :mod:`twin.kernel`, linear (the clamps and the
-anti-windup are inactive in small-signal operation), both loops at the period dt:
+The loop is the cascade of :mod:`twin.kernel`, linear (the clamps and the anti-windup
+are inactive in small-signal operation). Textbook cascade, both loops at the period dt:
 
 * the FOPI ``C(z) = kp + ki F(z)``, F the discrete s^-lam of :mod:`twin.fractional`
   (Tustin integrator x Tustin-discretized Oustaloup sections of s^(1-lam); F is the
@@ -20,6 +20,16 @@ Loops (z = exp(j w dt), w in [rad/s]):
 * speed loop: ``L_s = C_s G_wi``, ``G_wi = P_wu C_i / (1 + C_i P_iu)`` the closed current loop
   times the mechanical path (i_ref -> w). For the rpm plants (``paper``, ``paper-matched``)
   C_s is in A/rpm and G_wi in rpm/A: L_s is dimensionless as it must be.
+
+A declared structure (:mod:`twin.structure`, as :mod:`twin.kernel_structure` runs it) is
+modelled in state space (:class:`Timing`, :func:`_fast_step`, :func:`_lifted`): the
+voltage delayed by nd samples, the back-EMF feed-forward ke x (speed estimate), the
+speed loop every ks samples analysed at its own rate ks dt by lifting (the current
+loop's sample to the power ks with i_ref and the estimate held), the speed estimate as
+measured, difference of the trapezoid position over ks dt, or its first-order low-pass.
+Encoder quantization, the integrator clamp and the inverter limit are left out (noted).
+The speed loop's open loop is then C_s x (i_ref -> estimate), evaluated at
+z = exp(j w ks dt); its closed loop (bandwidth) is reference -> true speed.
 
 Quantities (:class:`LoopMargins`), on the grid ``W_MIN`` .. pi/dt (Nyquist), crossings
 refined by Brent's method on the exact response:
@@ -393,13 +403,13 @@ def _crossings(open_loop, w: np.ndarray, lw: np.ndarray):
     mag = np.log(np.abs(lw))
     gc = [_brent(lambda x: np.log(np.abs(open_loop(x)[0])), w[k], w[k + 1])
           for k in np.nonzero(np.sign(mag[:-1]) != np.sign(mag[1:]))[0]]
-    im = lw.imag
+    im = lw.imag[:-1]                         # Im L(z = -1) is 0 up to round-off: the Nyquist point apart
     pc = []
     for k in np.nonzero((np.sign(im[:-1]) != np.sign(im[1:])) & (im[:-1] != 0.0))[0]:
         x = _brent(lambda v: open_loop(v)[0].imag, w[k], w[k + 1])
         if open_loop(x)[0].real < 0.0:
             pc.append(x)
-    if lw[-1].real < 0.0 and (not pc or pc[-1] < w[-2]):
+    if lw[-1].real < 0.0:
         pc.append(float(w[-1]))               # L(z = -1) is real: a crossover at the Nyquist frequency
     return gc, pc
 

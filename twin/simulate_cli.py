@@ -12,7 +12,7 @@ import argparse
 import math
 
 from twin.errors import ParameterError
-from twin.gain_args import add_loop_arguments, parse_gains
+from twin.cli_args import add_loop_arguments, add_structure_arguments, parse_gains, parse_structure
 from twin.outputs import OutputPlan
 
 
@@ -25,38 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--band", type=float, default=0.02, help="settling band fraction (default 0.02)")
     parser.add_argument("--json", dest="json_out", default=None, help="write the metrics as JSON here")
     parser.add_argument("--log", dest="log_out", default=None, help="write the response as axis-log/1 (OUT.csv)")
-    parser.add_argument("--structure", default=None,
-                        help="the drive's structure: a JSON object as axis-log controller.structure (text or a "
-                             ".json file), e.g. '{\"bemf_feedforward\": true}' (default: the textbook cascade)")
-    parser.add_argument("--u-max", dest="u_max", type=float, default=None,
-                        help="inverter voltage limit on the applied voltage [V] (controller.u_max; default none)")
-
-
-def parse_structure(text: str | None, u_max: float | None, dt: float):
-    """``--structure`` (JSON text or a .json file) and ``--u-max`` [V] -> DriveStructure (None if neither).
-
-    Raises:
-        ParameterError: unreadable JSON, an unknown key or a value out of range (naming the key).
-    """
-    import json
-    from pathlib import Path
-
-    from twin.structure import DriveStructure
-
-    if text is None and u_max is None:
-        return None
-    block = {}
-    if text is not None:
-        src = Path(text).read_text(encoding="utf-8") if text.strip().endswith(".json") and Path(text).is_file() else text
-        try:
-            block = json.loads(src)
-        except json.JSONDecodeError as exc:
-            raise ParameterError(f"--structure is not valid JSON ({exc.msg}); give an object such as "
-                                 '\'{"bemf_feedforward": true}\' or a .json file') from None
-    ctl = {"structure": block} if text is not None else {}
-    if u_max is not None:
-        ctl["u_max"] = u_max
-    return DriveStructure.from_meta(ctl, dt)
+    add_structure_arguments(parser)
 
 
 def _json_value(x: float):

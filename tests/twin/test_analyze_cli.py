@@ -69,3 +69,36 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, mo
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and word in err[0], err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_declared_structure_is_analysed_and_reported(tmp_path, capsys):
+    j = tmp_path / "s.json"
+    st = '{"speed_loop_dt": 0.0004, "voltage_delay_s": 0.0002, "speed_estimate": {"encoder_counts": 4096}}'
+    assert main(["analyze", "--plant", "er20c-axis4", "--controller", "pi", "--gains", "10,1500,0.5,5",
+                 "--structure", st, "--u-max", "300", "--json", str(j)]) == 0
+    data = _no_nan(j.read_text())
+    assert data["timing"]["speed_loop_divider"] == 4 and data["timing"]["voltage_delay_samples"] == 2
+    notes = " ".join(data["speed_loop"]["notes"])
+    assert "quantization" in notes and "inverter limit" in notes       # what the linear model leaves out
+
+
+@pytest.mark.parametrize("structure, word", [
+    ('{"speed_loop_dt": 0.00045}', "whole multiple"),
+    ('{"speed_loop": 1}', "unknown key"),
+    ("{not json", "not valid JSON"),
+], ids=["rate", "key", "json"])
+def test_bad_structure_exits_2_and_writes_nothing(tmp_path, capsys, monkeypatch, structure, word):
+    monkeypatch.chdir(tmp_path)
+    assert main(["analyze", "--plant", "er20c-axis4", "--controller", "pi", "--gains", "10,1500,0.5,5",
+                 "--structure", structure, "--json", "a.json", "--plot", "b.png"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and word in err[0], err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_structure_on_an_rpm_plant_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["analyze", "--plant", "paper", "--controller", "pi", "--gains", "10,1500,0.0086,0.084",
+                 "--structure", '{"speed_loop_dt": 0.0004}', "--json", "a.json"]) == 2
+    assert "rad/s" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

@@ -197,3 +197,62 @@ def test_physical_plant_keeps_the_back_emf_coupling_and_units():
         ref = ct.frequency_response(theirs[name], w).complex.ravel()
         # same discrete system, two evaluations: agreement to round-off (1e-9 relative, generous)
         np.testing.assert_allclose(fn(w), ref, rtol=1e-9)
+
+
+STRUCTURES = {   # the declared drive structures of twin.structure the linear model carries
+    "slow-speed-loop": {"speed_loop_dt": 4e-4},
+    "delay-feedforward-slow": {"bemf_feedforward": True, "speed_loop_dt": 4e-4, "voltage_delay_s": 2e-4},
+    "filtered-difference": {"bemf_feedforward": True, "speed_loop_dt": 2e-4, "voltage_delay_s": 1e-4,
+                            "speed_estimate": {"method": "filtered_difference", "lowpass_hz": 500.0}},
+    "difference": {"speed_loop_dt": 4e-4, "speed_estimate": {"method": "difference"}},
+}
+
+
+def _structure(block):
+    from twin.structure import DriveStructure
+
+    return DriveStructure.from_meta({"structure": block}, DT)
+
+
+@pytest.mark.parametrize("name", list(STRUCTURES))
+def test_declared_structure_matches_the_structured_kernel_sine_response(name):
+    """The structured kernel row (twin.kernel_structure) against the lifted model: the speed at the
+    speed-loop samples, for a sine reference, equals reference x speed_closed(w0) (true speed, through
+    the estimate, delay and feed-forward). Same fit and tolerance as the textbook test above
+    (1e-4, 0.01 deg; measured ~1e-7 / 1e-6 deg); one voltage-delay sample more or less would move L
+    by 8.6 deg at 1500 rad/s."""
+    plant = get_plant("er20c-axis4")
+    g = CascadeGains.from_list([10.0, 1500.0, 0.5, 5.0], "pi")
+    st = _structure(STRUCTURES[name])
+    a = analyze(plant, g, DT, structure=st)
+    assert a.speed.stable and a.current.stable
+    ks = a.loops.timing.ks
+    n = int(round(1.5 / DT))
+    t = np.arange(n) * DT
+    sv = st.vector(DT, ke=plant.motor.Ke)
+    for w0 in (30.0, 300.0, 1500.0):
+        y = closed_loop_batch(plant.coeffs(), g.to_vector6(), np.sin(w0 * t), DT, structure=sv).speed[0]
+        idx = np.arange(0, n, ks)
+        idx = idx[idx >= n // 2]
+        tt = t[idx]
+        x = np.column_stack([np.sin(w0 * tt), np.cos(w0 * tt), np.ones_like(tt), tt - tt.mean()])
+        c = np.linalg.lstsq(x, y[idx], rcond=None)[0]
+        ratio = (c[0] + 1j * c[1]) / a.loops.speed_closed(np.array([w0]))[0]
+        assert abs(ratio) == pytest.approx(1.0, abs=1e-4), w0
+        assert abs(np.angle(ratio, deg=True)) < 0.01, w0
+
+
+def test_structure_changes_the_margins_the_expected_way():
+    """A voltage delay of nd samples lowers the current loop's phase margin by nd w_c dt (exactly: the
+    delay is z^-nd, |z^-nd| = 1, so the crossover stays), and a slower speed loop has its Nyquist
+    frequency at pi/(ks dt)."""
+    plant = get_plant("er20c-axis4")
+    g = CascadeGains.from_list([10.0, 1500.0, 0.5, 5.0], "pi")
+    base = analyze(plant, g, DT).current
+    late = analyze(plant, g, DT, structure=_structure({"voltage_delay_s": 2e-4})).current
+    # the crossover is the same frequency (1e-9: root finding), the phase 2 w_c dt lower (1e-6 deg)
+    assert late.gain_crossover_rad_s == pytest.approx(base.gain_crossover_rad_s, rel=1e-9)
+    assert late.phase_margin_deg == pytest.approx(
+        base.phase_margin_deg - math.degrees(2 * base.gain_crossover_rad_s * DT), abs=1e-6)
+    slow = analyze(plant, g, DT, structure=_structure({"speed_loop_dt": 4e-4})).as_dict()["speed_loop"]
+    assert slow["dt"] == pytest.approx(4e-4) and slow["nyquist_rad_s"] == pytest.approx(math.pi / 4e-4)
