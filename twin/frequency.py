@@ -78,11 +78,15 @@ def fopi_state_space(g: FOPIGains, dt: float):
     State (values of the previous sample): the Oustaloup sections y[m], e[n-1], v[n-1],
     I[n-1]; the update is ``twin.kernel.fopi_step`` without the clamp. For lam = 1 the
     sections are dropped (the kernel drops them too; their coefficients are exactly 0).
+    For ki = 0 the integrator feeds nothing: the controller is the static gain kp (no
+    states, so no unobservable pole at z = 1 counts against stability).
 
     Args:
         g: kp, ki, lam of the loop.
         dt: Loop period [s].
     """
+    if g.ki == 0.0:
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[g.kp]])
     d, al, be = integrator_coefficients(g.lam, dt)
     d = float(d)
     if g.lam == 1.0:
@@ -475,8 +479,8 @@ def margins(open_loop, a_closed: np.ndarray, dt: float, *, closed=None, w_min: f
             res.notes.append(f"the closed loop dips below -3 dB at {res.bandwidth_rad_s:.4g} rad/s and comes back "
                              f"above it at {w[k + back[0]]:.4g} rad/s (bandwidth = the first -3 dB crossing)")
     else:
-        res.notes.append("the closed loop stays within 3 dB of its low-frequency gain up to the "
-                         "Nyquist frequency: bandwidth null")
+        res.notes.append(f"the closed loop never falls 3 dB below its gain at {w_min:g} rad/s "
+                         f"({t[0]:.3g}) up to the Nyquist frequency: bandwidth null")
     return res
 
 

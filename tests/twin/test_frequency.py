@@ -256,3 +256,18 @@ def test_structure_changes_the_margins_the_expected_way():
         base.phase_margin_deg - math.degrees(2 * base.gain_crossover_rad_s * DT), abs=1e-6)
     slow = analyze(plant, g, DT, structure=_structure({"speed_loop_dt": 4e-4})).as_dict()["speed_loop"]
     assert slow["dt"] == pytest.approx(4e-4) and slow["nyquist_rad_s"] == pytest.approx(math.pi / 4e-4)
+
+
+def test_proportional_only_loops_are_stable_with_the_closed_form_gain_margin():
+    """ki = 0: the FOPI is the static gain kp (its idle integrator is no closed-loop pole at z = 1).
+    The paper's current loop under P control is L = K/(z - p), p = e^-aT, K = kp b (1 - p)/a: the
+    phase crossover is at pi/dt with GM = 20 log10((1 + p)/K) (round-off only: 1e-9 dB)."""
+    plant = get_plant("paper")
+    g = CascadeGains.from_list([10.0, 0.0, 0.01, 0.0], "pi")
+    a = analyze(plant, g, DT)
+    assert a.speed.stable and a.current.stable
+    simulate(plant, g, dt=DT)                       # the kernel agrees: no divergence (it would raise)
+    p = math.exp(-plant.a_e * DT)
+    k = 10.0 * plant.b_e * (1.0 - p) / plant.a_e
+    assert a.current.phase_crossover_rad_s == pytest.approx(math.pi / DT, rel=1e-12)
+    assert a.current.gain_margin_db == pytest.approx(20.0 * math.log10((1.0 + p) / k), abs=1e-9)
