@@ -326,7 +326,8 @@ def _table1_margins(rows: Sequence[Mapping], plant: str) -> Section:
     cols = (("speed_loop", "phase_margin_deg", "speed PM [deg]"), ("speed_loop", "gain_margin_db", "speed GM [dB]"),
             ("speed_loop", "ms", "speed Ms"), ("speed_loop", "gain_crossover_rad_s", "speed crossover [rad/s]"),
             ("speed_loop", "phase_slope_deg_per_decade", "speed phase slope [deg/dec]"),
-            ("current_loop", "phase_margin_deg", "current PM [deg]"), ("current_loop", "gain_margin_db", "current GM [dB]"))
+            ("current_loop", "phase_margin_deg", "current PM [deg]"),
+            ("current_loop", "gain_margin_db", "current GM [dB]"))
     trows, figs = [], []
     for r in rows:
         if r["plant"] != plant:

@@ -199,7 +199,8 @@ _LOOP = Obj({"stable": Bool(), "notes": NOTES, **{k: NUM0 for k in (
     "gain_margin_db", "phase_margin_deg", "gain_crossover_rad_s", "phase_crossover_rad_s", "ms", "bandwidth_rad_s",
     "phase_slope_deg_per_decade", "spectral_radius", "dt", "nyquist_rad_s")}}, required=("stable",))
 ANALYSIS = Obj({"format": Str(choices=("analysis/1",)), "plant": STR, "controller": Str(choices=CONTROLLERS),
-                "gains": GAINS, "speed_unit": STR0, "dt": NUM0, "timing": ANY, "speed_loop": _LOOP, "current_loop": _LOOP},
+                "gains": GAINS, "speed_unit": STR0, "dt": NUM0, "timing": ANY, "speed_loop": _LOOP,
+                "current_loop": _LOOP},
                required=("format", "speed_loop", "current_loop"), null=True)
 """``servotwin analyze --json`` (twin.frequency), also the ``analysis`` block of tune/1."""
 _ARM = Obj({"metrics": Obj({k: NUM0 for k in ("overshoot_pct", "peak_time_s", "settling_time_s", "rise_time_s")},
