@@ -57,12 +57,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twin.errors import ParameterError
-from twin.fractional import integrator_coefficients
+from twin.fractional import W_LOW, integrator_coefficients
 from twin.params import CascadeGains, FOPIGains
 from twin.plant_model import Plant
 
-W_MIN = 1e-3
-"""Lowest analysed frequency [rad/s] (the Oustaloup band's lower edge, twin.fractional.W_LOW)."""
+W_MIN = W_LOW
+"""Lowest analysed frequency [rad/s]: the Oustaloup band's lower edge (1e-3 rad/s)."""
 POINTS_PER_DECADE = 200
 """Grid density of the crossing search [points/decade]."""
 POLE_TOL = 1e-12
