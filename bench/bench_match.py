@@ -1,4 +1,4 @@
-"""Benchmark: behavioral matching of a 10 s drive log at 2 kHz (target <= 2 s wall, 2 cores).
+"""Benchmark: behavioral matching of a 10 s drive log at 2 kHz (target <= 1 s wall, 2 cores (issue 16)).
 
 The log: an ER20C-axis-4-like drive (R 0.9 ohm, L 3.5 mH, J 2.4e-4 kg m^2, B 1e-3
 N m s/rad) under PI-PI at 10 kHz, simulated by ``twin.effects.simulate_with_effects``
@@ -70,7 +70,7 @@ def main() -> None:
     t0 = time.perf_counter()
     res = match_log(log, nominal=nominal, rng=np.random.default_rng(0), particles=40, iterations=50)
     t_match = time.perf_counter() - t0
-    print(f"\n1. closed-loop match (PSO 40x50 on 1 s + LS): {t_match:6.2f} s   target <= 2 s")
+    print(f"\n1. closed-loop match (PSO 40x50 on 1 s + LS): {t_match:6.2f} s   target <= 1 s")
     print(f"   errors: {worst_error(res.params)}; held-out nrmse {res.validation['nrmse']:.2e}")
 
     # baseline A: the same PSO stage, cost evaluated one particle per kernel call
