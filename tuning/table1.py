@@ -108,7 +108,8 @@ def table1(*, seed: int = 0, particles: int = 100, iterations: int = 50, callbac
         pi = tune_controller(plant, "pi", rng=np.random.default_rng(seed), **kw)
         fo = tune_controller(plant, "fopi", rng=np.random.default_rng(seed), pi_seed=pi,
                              dominate=pi.metrics, **kw)
-        fo_free = tune_controller(plant, "fopi", rng=np.random.default_rng(seed), pi_seed=pi, **kw)
+        fo_free = tune_controller(plant, "fopi", rng=np.random.default_rng(seed), pi_seed=pi, dominance=False,
+                                  **kw)
         probf = TuningProblem(plant, search_space(scope, "fopi"))
         resp = {"init-IOPI": r0}
         entries = [("init-IOPI", init, it0, m0, None)]

@@ -24,8 +24,10 @@ use the same scope; FOPI frees lambda_i, lambda_s in ``LAMBDA_RANGE`` (contains 
 Gains are searched in log10 coordinates (:mod:`tuning.space`).
 
 FOPI contains PI at lambda = 1, so ``tune_controller(kind="fopi")`` first tunes the PI
-(same scope, budget and seed) and seeds the FOPI swarm with it: a FOPI worse than that PI
-would be an optimizer defect (checked: the result keeps the seed if nothing beats it).
+(same scope, budget and seed) and seeds the FOPI swarm with it, under the dominance rule:
+the FOPI run is limited to the PI's overshoot, and a FOPI result worse than that PI on
+ITAE or on overshoot is replaced by the PI gains (lambda = 1, said in the message). So
+plain ``tune --controller fopi`` never ends worse than ``--controller pi`` on both.
 """
 
 from __future__ import annotations
@@ -178,6 +180,8 @@ class TuningProblem:
         max_overshoot_pct: Optional overshoot limit [%].
         dominate: Optional metrics the result must not be worse than.
         load: Optional load torque samples [T] [N m].
+        inertia: Optional factors on J [-] (:mod:`tuning.robust`): the cost of a candidate
+            is then the WORST (largest) penalized cost over the scaled plants.
     """
 
     plant: Plant
@@ -188,6 +192,7 @@ class TuningProblem:
     max_overshoot_pct: float | None = None
     dominate: StepMetrics | None = None
     load: np.ndarray | None = None
+    inertia: tuple[float, ...] | None = None
     coeffs: np.ndarray = field(init=False)
     ref: np.ndarray = field(init=False)
 
@@ -203,7 +208,12 @@ class TuningProblem:
         if self.max_overshoot_pct is not None and not (self.max_overshoot_pct >= 0):
             raise ParameterError(f"max_overshoot_pct = {self.max_overshoot_pct!r} must be >= 0")
         n = int(round(self.duration / self.dt)) + 1  # same samples as twin.simulate
-        self.coeffs = self.plant.coeffs()
+        if self.inertia is None:
+            self.coeffs = self.plant.coeffs()
+        else:
+            from tuning.robust import inertia_coeffs
+
+            self.coeffs = inertia_coeffs(self.plant, self.inertia)
         self.ref = np.full(n, float(self.plant.speed_from_rad_s(rpm_to_rad_s(float(self.step_rpm)))))
 
     @property
@@ -215,11 +225,25 @@ class TuningProblem:
         """Search vectors [n, dim] -> kernel gains [n, 6]."""
         return self.space.physical_matrix(np.atleast_2d(x))
 
+    @property
+    def n_plants(self) -> int:
+        """Plant rows per candidate (1, or the number of inertia factors)."""
+        return 1 if self.coeffs.ndim == 1 else self.coeffs.shape[0]
+
     def step_cost(self, g: np.ndarray):
-        """One kernel pass: ``twin.kernel.StepCost`` (ITAE, metrics, tail error) of kernel gains g [n, 6]."""
+        """One kernel pass: ``twin.kernel.StepCost`` of kernel gains g [n, 6].
+
+        With ``inertia`` the rows are [n * m]: candidate k at factor j is row k m + j.
+        """
         from twin.kernel import step_cost_batch
 
-        return step_cost_batch(self.coeffs, g, self.ref, self.dt, load=self.load, band=BAND,
+        m = self.n_plants
+        c = self.coeffs
+        if m > 1:
+            g = np.atleast_2d(g)
+            c = np.tile(c, (g.shape[0], 1))
+            g = np.repeat(g, m, axis=0)
+        return step_cost_batch(c, g, self.ref, self.dt, load=self.load, band=BAND,
                                tail_start=int((1.0 - TAIL_FRACTION) * self.ref.size), target=self.target)
 
     def factors(self, sc) -> np.ndarray:
@@ -243,9 +267,15 @@ class TuningProblem:
         return self.factors(self.step_cost(g))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        sc = self.step_cost(self.gains_matrix(x))
+        return self.gains_cost(self.gains_matrix(x))
+
+    def gains_cost(self, g: np.ndarray) -> np.ndarray:
+        """Penalized cost [n] of kernel gains g [n, 6] (worst case over the inertias)."""
+        sc = self.step_cost(g)
         with np.errstate(invalid="ignore"):
-            return sc.itae * self.factors(sc)
+            c = sc.itae * self.factors(sc)
+        c[np.isnan(c)] = math.inf
+        return c.reshape(-1, self.n_plants).max(axis=1)   # the worst case over the inertias
 
 
 # ----------------------------------------------------------------------------- tuning
@@ -313,15 +343,24 @@ def _to_gains(values: dict, kind: str) -> CascadeGains:
 
 
 def evaluate(problem: TuningProblem, gains: CascadeGains):
-    """ITAE (kernel), penalized cost and full-resolution metrics of one gain set."""
+    """ITAE (kernel, nominal plant), penalized cost (worst case over ``problem.inertia``) and
+    full-resolution metrics of one gain set on the nominal plant."""
+    from twin.kernel import step_cost_batch
     from twin.simulate import simulate
 
-    sc = problem.step_cost(np.asarray(gains.to_vector6())[None, :])
-    it = float(sc.itae[0])
-    cost = it * float(problem.factors(sc)[0]) if math.isfinite(it) else math.inf
+    g = np.asarray(gains.to_vector6())[None, :]
+    it = float(step_cost_batch(problem.plant.coeffs(), g, problem.ref, problem.dt, load=problem.load,
+                               band=BAND, target=problem.target).itae[0])
+    cost = float(problem.gains_cost(g)[0]) if math.isfinite(it) else math.inf
     resp = simulate(problem.plant, gains, step_rpm=problem.step_rpm, duration=problem.duration,
                     dt=problem.dt, load=problem.load)
     return it, cost, resp.metrics(BAND), resp
+
+
+def _itae_overshoot(problem: TuningProblem, gains: CascadeGains) -> tuple[float, float]:
+    """Kernel ITAE and overshoot [%] of one gain set (worst case over ``problem.inertia``)."""
+    sc = problem.step_cost(np.asarray(gains.to_vector6(), dtype=float)[None, :])
+    return float(np.max(sc.itae)), float(np.max(sc.overshoot_pct))
 
 
 def tune_controller(plant, kind: str = "pi", *, step_rpm: float = 400.0, duration: float = 0.5,
@@ -329,8 +368,14 @@ def tune_controller(plant, kind: str = "pi", *, step_rpm: float = 400.0, duratio
                     method: str = "pso", rng: np.random.Generator, scope: ParamSpace | None = None,
                     max_overshoot_pct: float | None = None, dominate: StepMetrics | None = None,
                     callback=None, pi_seed: "TuneResult | CascadeGains | None | str" = "auto",
-                    load=None, **options) -> TuneResult:
+                    load=None, inertia=None, dominance: bool = True, **options) -> TuneResult:
     """Tune cascaded PI-PI or FOPI-FOPI gains on ``plant`` by ITAE (see module docstring).
+
+    FOPI never worse than its PI seed (``dominance=True``, the default when seeded): the
+    FOPI swarm is seeded with the PI gains (lambda = 1) and constrained to the PI's
+    overshoot (``max_overshoot_pct`` lowered to it); if the result is still worse than
+    the PI on ITAE or on overshoot (kernel numbers, worst case over ``inertia``), the PI
+    gains are kept and the message says that lambda stays at 1.
 
     Args:
         plant: A Plant or plant name.
@@ -349,6 +394,8 @@ def tune_controller(plant, kind: str = "pi", *, step_rpm: float = 400.0, duratio
         pi_seed: FOPI only: ``"auto"`` tunes a PI first (same scope/budget/constraints) and
             seeds with it; a TuneResult / CascadeGains seeds with that; None: no seed.
         load: Optional load torque [N m] (array of the horizon's samples).
+        inertia: Optional factors on J [-]: minimize the worst case over them (:mod:`tuning.robust`).
+        dominance: FOPI with a seed: keep the "not worse than the PI on ITAE and overshoot" rule.
         **options: Passed to the optimizer (e.g. ``constriction=True``).
 
     Raises:
@@ -368,9 +415,11 @@ def tune_controller(plant, kind: str = "pi", *, step_rpm: float = 400.0, duratio
     full_scope = scope if scope is not None else default_scope(p)
     space = search_space(full_scope, kind)
     ld = None if load is None else np.asarray(load, dtype=float)
-    problem = TuningProblem(p, space, step_rpm, duration, dt, max_overshoot_pct, dominate, ld)
+    inert = None if inertia is None else tuple(float(f) for f in inertia)
+    problem = TuningProblem(p, space, step_rpm, duration, dt, max_overshoot_pct, dominate, ld, inert)
 
     seed_result = None
+    seed_gains = None
     x0 = None
     extra_evals = 0
     if kind == "fopi" and pi_seed is not None:
@@ -380,7 +429,8 @@ def tune_controller(plant, kind: str = "pi", *, step_rpm: float = 400.0, duratio
             seed_result = tune_controller(p, "pi", step_rpm=step_rpm, duration=duration, dt=dt,
                                           particles=particles, iterations=iterations, method=method,
                                           rng=rng, scope=full_scope, max_overshoot_pct=max_overshoot_pct,
-                                          dominate=dominate, callback=callback, load=load, **options)
+                                          dominate=dominate, callback=callback, load=load, inertia=inert,
+                                          **options)
             seed_gains = seed_result.gains
             extra_evals = seed_result.evaluations
         elif isinstance(pi_seed, TuneResult):
@@ -389,11 +439,18 @@ def tune_controller(plant, kind: str = "pi", *, step_rpm: float = 400.0, duratio
             seed_gains = pi_seed
         else:
             raise ParameterError("pi_seed must be 'auto', a TuneResult, CascadeGains or None")
+        seed_gains = _to_gains(dict(zip(GAIN_NAMES, seed_gains.to_vector6())), "fopi")  # lambda = 1
         vals = dict(zip(GAIN_NAMES, seed_gains.to_vector6()))
         try:
             x0 = space.to_vector(vals)
         except ParameterError:
             x0 = None  # seed outside this scope: run unseeded (noted in the message)
+    rule = dominance and seed_gains is not None
+    if rule:
+        seed_itae, seed_os = _itae_overshoot(problem, seed_gains)
+        if math.isfinite(seed_os):
+            lim = seed_os if max_overshoot_pct is None else min(max_overshoot_pct, seed_os)
+            problem = TuningProblem(p, space, step_rpm, duration, dt, lim, dominate, ld, inert)
 
     budget = int(particles) * (int(iterations) + 1)
     if method == "pso":
@@ -403,13 +460,21 @@ def tune_controller(plant, kind: str = "pi", *, step_rpm: float = 400.0, duratio
         opt = minimize(problem, space.lo, space.hi, method=method, budget=budget, rng=rng,
                        callback=callback, x0=x0, **options)
     message = opt.message
-    if not math.isfinite(opt.cost):
+    if not math.isfinite(opt.cost) and not rule:
         raise ParameterError(f"no stable gains found in the scope on plant {p.name!r} ({message}); "
                              "widen or move the scope, or raise the budget")
-    gains = _to_gains(space.from_vector(opt.x), kind)
-    it, cost, metrics, _ = evaluate(problem, gains)
+    gains = _to_gains(space.from_vector(opt.x), kind) if math.isfinite(opt.cost) else seed_gains
     if kind == "fopi" and x0 is None and pi_seed is not None:
         message += "; PI seed outside the scope, not used"
+    if rule:
+        it_f, os_f = _itae_overshoot(problem, gains)
+        if not (it_f <= seed_itae and os_f <= seed_os):
+            gains = seed_gains
+            message += (f"; FOPI kept at the PI seed (lambda stays at 1): the best FOPI found "
+                        f"(ITAE {it_f:.4g}, overshoot {os_f:.2f} %) is not better than the PI on both")
+        elif gains.current.lam == 1.0 and gains.speed.lam == 1.0:
+            message += "; lambda stays at 1: no FOPI beat the PI seed"
+    it, cost, metrics, _ = evaluate(problem, gains)
     return TuneResult(gains=gains, itae=it, metrics=metrics, evaluations=opt.evaluations + extra_evals,
                       wall_s=time.perf_counter() - t0, history=opt.history, plant=p.name, kind=kind,
                       method=method, cost=cost, message=message, scope=full_scope, seed=seed_result)
