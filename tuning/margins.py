@@ -42,6 +42,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from twin.errors import ParameterError
 from twin.fractional import integrator_coefficients
@@ -133,13 +134,29 @@ def _spectral_radius(coeffs, g, dt):
     return np.max(np.abs(np.linalg.eigvals(M)), axis=1)
 
 
+@njit(cache=True)
+def _sections(kp, ki, d, al, be, tust, zi):
+    """kp + ki tust(z) (d + sum_j be_j (1 + z^-1) / (1 - al_j z^-1)) [n, G] (compiled loop)."""
+    n, m = al.shape
+    out = np.empty((n, zi.size), np.complex128)
+    for r in range(n):
+        for k in range(zi.size):
+            z1 = zi[k]
+            acc = d[r] + 0.0j
+            for j in range(m):
+                if be[r, j] != 0.0:
+                    acc += be[r, j] * (1.0 + z1) / (1.0 - al[r, j] * z1)
+            out[r, k] = kp[r] + ki[r] * tust[k] * acc
+    return out
+
+
 def _controller_response(kp, ki, lam, dt, zi):
     """C(z) [n, G] of FOPI rows at z^-1 = zi [G] (section sums, no polynomial expansion)."""
     d, al, be = integrator_coefficients(lam, dt)
-    zc = zi[None, :, None]
-    smu = d[:, None] + np.sum(be[:, None, :] * (1.0 + zc) / (1.0 - al[:, None, :] * zc), axis=-1)
-    f = (0.5 * dt * (1.0 + zi) / (1.0 - zi))[None, :] * smu
-    return kp[:, None] + ki[:, None] * f
+    tust = 0.5 * dt * (1.0 + zi) / (1.0 - zi)
+    return _sections(np.ascontiguousarray(kp, dtype=float), np.ascontiguousarray(ki, dtype=float),
+                     np.ascontiguousarray(d, dtype=float), np.ascontiguousarray(al), np.ascontiguousarray(be),
+                     tust, zi)
 
 
 def _plant_response(coeffs, dt, z):

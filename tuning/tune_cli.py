@@ -124,7 +124,7 @@ def _run_table1(args) -> int:
     args.plot = args.plot or Path("table1.png")  # Table 1 always writes its figure and JSON
     args.json = args.json or Path("table1.json")
     outputs = output_plan(args)
-    total = len(TABLE1_PLANTS) * 3 * args.iterations
+    total = len(TABLE1_PLANTS) * 2 * args.iterations
     bar = ProgressBar(total, "table1", args.quiet)
     try:
         t1 = table1(seed=args.seed, particles=args.particles, iterations=args.iterations, callback=bar)
