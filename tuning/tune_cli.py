@@ -9,6 +9,13 @@ Modes:
   ``paper-matched`` (see :func:`table1` and docs/table1.md), printed side by side with
   the paper's numbers; writes the Figure-12-like PNG (default ``table1.png``) and the
   JSON ``{"format": "table1/1", "rows", "paper", ...}`` (default ``table1.json``);
+- ``--pareto [--objectives overshoot,settling,itae] [--pm-min 45] [--gm-min 8] [--ms-max 1.7]``:
+  the Pareto fronts of PI and FOPI (:mod:`tuning.pareto`: NSGA-II, same scope, budget and
+  constraints), their hypervolumes and where each family dominates; ``--plot`` draws the
+  fronts, ``--json`` writes ``{"format": "tune/1", "mode": "pareto", "pareto": {...}}``;
+- ``--inertia-range LO,HI [--inertia-points 5]`` (single or ``--pareto``): tune for the
+  worst case over J scaled by the factors (:mod:`tuning.robust`); a single run then prints
+  overshoot, settling and margins over the range for the PI and the FOPI side by side;
 - ``--batch SPEC.yaml`` or ``--variants payload=0,5,10,20`` / ``--logs FOLDER``: headless
   batch in worker processes (:mod:`tuning.batch`; ``--json`` only, ``--plot`` is refused).
 
@@ -17,7 +24,8 @@ Every output path is checked before the work and all are written together at the
 
 The JSON of a single run: ``{"gains", "itae", "metrics": {"overshoot_pct", "peak_time_s",
 "settling_time_s", "rise_time_s"}, "evaluations", "wall_s", "history", "plant",
-"controller", "optimizer", "arm_verification": {...} or null}``; inf / NaN become null.
+"controller", "optimizer", "arm_verification": {...} or null, "margins": {...}, "robust":
+{...} or null}``; inf / NaN become null.
 """
 
 from __future__ import annotations
@@ -55,6 +63,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--logs", type=Path, default=None, metavar="FOLDER", help="batch: match each log, then tune")
     parser.add_argument("--workers", type=int, default=2, help="batch worker processes (0: in-process)")
     parser.add_argument("--no-arm", action="store_true", help="skip the verification on the MuJoCo arm")
+    parser.add_argument("--pareto", action="store_true",
+                        help="Pareto fronts of PI and FOPI (NSGA-II; population --particles, --iterations + 1 generations)")
+    parser.add_argument("--objectives", default=None, metavar="overshoot,settling,itae",
+                        help="--pareto objectives (overshoot, peak, settling, itae)")
+    parser.add_argument("--pm-min", type=float, default=45.0, metavar="DEG", help="--pareto: phase margin >= DEG")
+    parser.add_argument("--gm-min", type=float, default=8.0, metavar="DB", help="--pareto: gain margin >= DB")
+    parser.add_argument("--ms-max", type=float, default=1.7, metavar="MS", help="--pareto: peak sensitivity <= MS")
+    parser.add_argument("--inertia-range", default=None, metavar="LO,HI",
+                        help="tune for the worst case over J x factors in [LO, HI] (e.g. 0.5,2)")
+    parser.add_argument("--inertia-points", type=int, default=5, help="factors in --inertia-range")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -182,6 +200,76 @@ def _run_batch(args) -> int:
     return 0 if all(r["status"] == "ok" for r in batch["results"]) else 1
 
 
+def _inertia(args):
+    from tuning.robust import parse_inertia_range
+
+    if args.inertia_range is None:
+        return None
+    return parse_inertia_range(args.inertia_range, args.inertia_points)
+
+
+def _margins_dict(plant, gains) -> dict:
+    from tuning.margins import loop_margins
+
+    m = loop_margins(plant, gains.kind, gains.to_vector6())
+    fin = [None if not math.isfinite(float(a[0])) else float(a[0]) for a in m]
+    return {"loop": "speed", "stable": bool(m.stable[0]), "pm_deg": fin[0], "gm_db": fin[1], "ms": fin[2],
+            "note": "tuning.margins (stand-in for the issue-17 analysis module)"
+                    + ("" if m.stable[0] else "; the small-signal loop is unstable: no margins")}
+
+
+def _run_pareto(args) -> int:
+    """``servotwin tune --pareto``: PI and FOPI fronts, same scope, budget and constraints."""
+    import numpy as np
+
+    from tuning.pareto import Constraints, compare_fronts, pareto_front, pareto_text, parse_objectives, plot_fronts
+    from twin.plants import get_plant
+
+    if args.max_overshoot is not None:
+        raise ParameterError("--max-overshoot is not used by --pareto (overshoot is an objective); drop it")
+    objectives = parse_objectives(args.objectives)
+    cons = Constraints(args.pm_min, args.gm_min, args.ms_max)
+    inertia = _inertia(args)
+    plant = get_plant(args.plant)
+    scope = None
+    if args.scope is not None:
+        from tuning.space import ParamSpace
+
+        scope = ParamSpace.load_yaml(args.scope)
+    outputs = output_plan(args)
+    bar = ProgressBar(2 * args.iterations, "pareto", args.quiet)
+    fronts = {}
+    try:
+        for kind in ("pi", "fopi"):
+            fronts[kind] = pareto_front(plant, kind, objectives=objectives, constraints=cons, scope=scope,
+                                        pop_size=args.particles, generations=args.iterations + 1, seed=args.seed,
+                                        step_rpm=args.step, duration=args.duration, dt=args.dt, inertia=inertia,
+                                        callback=bar)
+    finally:
+        bar.close()
+    cmp_ = compare_fronts(fronts["pi"], fronts["fopi"])
+    print(f"servotwin tune --pareto on {plant.name}: population {args.particles}, {args.iterations + 1} "
+          f"generations, seed {args.seed}"[:80])
+    print(pareto_text(fronts["pi"], fronts["fopi"], cmp_))
+    block = {"objectives": list(objectives), "constraints": cons.as_dict(), "optimizer": "pymoo NSGA-II",
+             "budget": {"pop_size": args.particles, "generations": args.iterations + 1,
+                        "evaluations_per_family": fronts["pi"].evaluations},
+             "inertia_factors": None if inertia is None else list(inertia),
+             "fronts": {k: f.as_dict() for k, f in fronts.items()}, "comparison": cmp_}
+    with outputs.staging() as stage:
+        if args.plot is not None:
+            plot_fronts(stage.path("--plot"), fronts["pi"], fronts["fopi"])
+        if args.json is not None:
+            stage.json("--json", {"format": "tune/1", "mode": "pareto", "plant": plant.name, "seed": args.seed,
+                                  "step_rpm": args.step, "duration": args.duration, "dt": args.dt,
+                                  "pareto": block})
+    if args.plot is not None:
+        print(f"figure: {args.plot}")
+    if args.json is not None:
+        print(f"json: {args.json}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Tune one plant, Table 1 or a batch (module docstring). Returns the exit status."""
     import numpy as np
@@ -191,9 +279,14 @@ def run(args: argparse.Namespace) -> int:
     if args.iterations < 1:
         raise ParameterError(f"--iterations {args.iterations} must be >= 1")
     if args.table1:
+        if args.pareto or args.inertia_range is not None:
+            raise ParameterError("--table1 makes its own fronts on the nominal plants; drop --pareto / --inertia-range")
         return _run_table1(args)
+    if args.pareto:
+        return _run_pareto(args)
     if args.batch is not None or args.variants is not None or args.logs is not None:
         return _run_batch(args)
+    inertia = _inertia(args)
     outputs = output_plan(args)
     from tuning.pso import METHODS
     from tuning.tune import TuningProblem, evaluate, search_space, tune_controller, verify_on_arm
@@ -214,11 +307,24 @@ def run(args: argparse.Namespace) -> int:
         res = tune_controller(plant, args.controller, step_rpm=args.step, duration=args.duration, dt=args.dt,
                               particles=args.particles, iterations=args.iterations, method=args.optimizer,
                               rng=np.random.default_rng(args.seed), max_overshoot_pct=args.max_overshoot,
-                              scope=scope, callback=bar)
+                              scope=scope, callback=bar, inertia=inertia)
     finally:
         bar.close()
     arm = None if args.no_arm else verify_on_arm(res.gains, plant, step_rpm=args.step, duration=args.duration)
     print(result_table(res, arm))
+    margins = _margins_dict(plant, res.gains)
+    print(f"  speed loop: PM {margins['pm_deg'] or float('nan'):.1f} deg, GM {margins['gm_db'] or float('nan'):.1f} dB, "
+          f"Ms {margins['ms'] or float('nan'):.2f}" if margins["stable"] else "  speed loop: unstable (small signal)")
+    robust = None
+    if inertia is not None:
+        from tuning.robust import inertia_sweep, sweep_text
+
+        sets = {res.kind.upper(): res.gains}
+        if res.seed is not None:
+            sets = {"PI": res.seed.gains, "FOPI": res.gains}
+        robust = {"inertia_factors": list(inertia), "objective": "worst case over the factors",
+                  "sweep": inertia_sweep(plant, sets, inertia, step_rpm=args.step, duration=args.duration, dt=args.dt)}
+        print(sweep_text(robust["sweep"]))
     with outputs.staging() as stage:  # both files or neither
         if args.plot is not None:
             prob = TuningProblem(plant, search_space(res.scope, res.kind), args.step, args.duration, args.dt)
@@ -226,7 +332,8 @@ def run(args: argparse.Namespace) -> int:
             _plot_single(stage.path("--plot"), res, resp)
         if args.json is not None:
             stage.json("--json", {"format": "tune/1", **res.as_dict(), "arm_verification": arm, "seed": args.seed,
-                                  "step_rpm": args.step, "duration": args.duration, "dt": args.dt})
+                                  "step_rpm": args.step, "duration": args.duration, "dt": args.dt,
+                                  "margins": margins, "robust": robust})
     if args.plot is not None:
         print(f"figure: {args.plot}")
     if args.json is not None:
