@@ -233,13 +233,66 @@ def test_table1_reduced_budget(tmp_path):
     assert abs(init["overshoot_pct"] - want["overshoot_pct"]) < 0.2
     assert abs(init["peak_time_s"] - want["peak_time_s"]) < 0.006
     assert abs(init["settling_time_s"] - want["settling_time_s"]) < 0.006
+    # the paper plant's opt-FOPI row, picked from the front: at least the paper's on every metric
+    # and better on one (issue 17), from the full-resolution re-simulation of the picked gains
+    fo = rows[("paper", "opt-FOPI")]["metrics"]
+    paper = PAPER_TABLE1["opt-FOPI"]
+    assert all(fo[k] <= paper[k] for k in paper) and any(fo[k] < paper[k] for k in paper)
+    assert t1["checks"]["paper"]["fopi_at_least_paper_opt_fopi"]
     for plant in ("paper", "paper-matched"):
         assert t1["checks"][plant]["fopi_beats_pi_all_metrics"], plant
-        assert t1["checks"][plant]["fopi_beats_pi_itae"], plant
-        assert rows[(plant, "opt-IOPI")]["itae"] < rows[(plant, "init-IOPI")]["itae"]
+        for row in ("init-IOPI", "opt-IOPI", "opt-FOPI"):
+            mg = rows[(plant, row)]["margins"]
+            assert mg["stable"] and mg["pm_deg"] >= 45 and mg["gm_db"] >= 8 and mg["ms"] <= 1.7, (plant, row)
+        assert t1["comparison"][plant]["hypervolume"]["fopi"] > t1["comparison"][plant]["hypervolume"]["pi"]
     png = tmp_path / "fig12.png"
     plot_table1(png, t1)
     assert png.stat().st_size > 1000
+
+
+def test_fopi_never_worse_than_pi_on_itae_and_overshoot(rng):
+    # plain tuning (ITAE alone) in the default scope: before issue 17 the FOPI could end with more
+    # overshoot than the PI; the dominance rule makes "not worse on both" hold (same kernel numbers)
+    for seed in (1, 2):
+        fo = tune_controller("paper", "fopi", particles=20, iterations=8, rng=np.random.default_rng(seed))
+        pi = fo.seed
+        assert fo.itae <= pi.itae
+        assert fo.metrics.overshoot_pct <= pi.metrics.overshoot_pct + 1e-9  # kernel vs twin.metrics: 1e-9
+        free = tune_controller("paper", "fopi", particles=20, iterations=8, rng=np.random.default_rng(seed),
+                               pi_seed=pi, dominance=False)
+        assert free.itae <= pi.itae * (1 + 1e-12)   # seeded: ITAE never worse, overshoot unconstrained
+
+
+def test_fopi_says_when_lambda_stays_at_one(rng):
+    plant = get_plant("paper")
+    scope = trust_region_scope(INIT, 1.3, plant=plant)
+    pi = tune_controller(plant, "pi", scope=scope, particles=20, iterations=15, rng=np.random.default_rng(0))
+    # 2-particle, 1-iteration FOPI swarms (the seed + one random point): some beat the PI, some not
+    said = []
+    for seed in range(8):
+        fo = tune_controller(plant, "fopi", scope=scope, particles=2, iterations=1,
+                             rng=np.random.default_rng(seed), pi_seed=pi)
+        at_one = fo.gains.current.lam == 1.0 and fo.gains.speed.lam == 1.0
+        assert at_one == ("lambda stays at 1" in fo.message), fo.message
+        if at_one:
+            assert fo.itae == pytest.approx(pi.itae, rel=1e-12)   # exactly the PI's gains, same kernel
+        said.append(at_one)
+    assert any(said) and not all(said)   # both branches exercised (measured: seeds 2-4, 6, 7 stay at 1)
+
+
+def test_cli_inertia_range_side_by_side(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    rc = main(["tune", "--plant", "paper", "--controller", "fopi", "--particles", "8", "--iterations", "2",
+               "--inertia-range", "0.5,2", "--json", str(out), "--no-arm", "--quiet"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "inertia sweep" in text and max(len(line) for line in text.splitlines()) <= 80
+    d = json.loads(out.read_text(), parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    sw = d["robust"]["sweep"]
+    assert len(sw["factors"]) == 5 and set(sw) == {"factors", "PI", "FOPI"}
+    assert d["margins"]["loop"] == "speed" and d["margins"]["stable"] is True
+    # the reported worst case is the largest per-factor ITAE of the FOPI (same kernel pass)
+    assert max(sw["FOPI"]["itae"]) == pytest.approx(d["cost"], rel=1e-9) or d["cost"] > max(sw["FOPI"]["itae"])
 
 
 # ----------------------------------------------------------------------------- batch
