@@ -42,7 +42,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from twin.errors import ParameterError
 from twin.fractional import integrator_coefficients
@@ -107,13 +107,15 @@ def _spectral_radius(coeffs, g, dt):
     from twin.kernel import zoh_matrices
 
     n = g.shape[0]
+    uniq, inv = np.unique(coeffs, axis=0, return_inverse=True)
+    zoh = [zoh_matrices(c, dt) for c in uniq]
     As, Bs, Cs, Ds = _fopi_state_space(g[:, 3], g[:, 4], g[:, 5], dt)
     Ai, Bi, Ci, Di = _fopi_state_space(g[:, 0], g[:, 1], g[:, 2], dt)
     ss, si = As.shape[1], Ai.shape[1]
     N = 2 + ss + si
     M = np.zeros((n, N, N))
     for r in range(n):
-        phi, gam = zoh_matrices(coeffs[r], dt)
+        phi, gam = zoh[int(inv.ravel()[r])]
         M[r, :2, :2] = phi
         M[r, :2, 2:2 + ss] = 0.0
         # e_s = -w; i_ref = Cs xs + Ds e_s; e_i = i_ref - i; u = Ci xi + Di e_i
@@ -134,12 +136,12 @@ def _spectral_radius(coeffs, g, dt):
     return np.max(np.abs(np.linalg.eigvals(M)), axis=1)
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _sections(kp, ki, d, al, be, tust, zi):
     """kp + ki tust(z) (d + sum_j be_j (1 + z^-1) / (1 - al_j z^-1)) [n, G] (compiled loop)."""
     n, m = al.shape
     out = np.empty((n, zi.size), np.complex128)
-    for r in range(n):
+    for r in prange(n):
         for k in range(zi.size):
             z1 = zi[k]
             acc = d[r] + 0.0j
@@ -228,6 +230,19 @@ def open_loop_response(coeffs, gains, dt: float, w: np.ndarray) -> np.ndarray:
     return Cs[:, None, :] * Pw[None] * Ci[:, None, :] / (1.0 + Ci[:, None, :] * Pi[None])
 
 
+def closed_loop_stable(coeffs, gains, dt: float = 1e-4) -> np.ndarray:
+    """[n] bool: spectral radius of the closed loop < 1, gain rows [n, 6] on plant rows [n, 8]."""
+    return _spectral_radius(np.atleast_2d(coeffs), np.atleast_2d(gains), dt) < 1.0
+
+
+def response_margins(coeffs, gains, dt: float = 1e-4) -> Margins:
+    """Margins [n, m] from the frequency response only (stability NOT checked: see loop_margins)."""
+    g, c = np.atleast_2d(gains), np.atleast_2d(coeffs)
+    w = frequency_grid(dt)
+    L = open_loop_response(c, g, dt, w).reshape(g.shape[0] * c.shape[0], w.size)
+    return Margins(*(a.reshape(g.shape[0], c.shape[0]) for a in margins_from_response(L, w)))
+
+
 def loop_margins(plant, controller: str, gains, *, dt: float = 1e-4, coeffs=None) -> Margins:
     """Speed-loop (phase margin [deg], gain margin [dB], Ms [-]) of a batch of gain sets.
 
@@ -255,20 +270,15 @@ def loop_margins(plant, controller: str, gains, *, dt: float = 1e-4, coeffs=None
     single = coeffs is None
     c = np.atleast_2d(plant.coeffs() if single else np.asarray(coeffs, dtype=float))
     n, m = g.shape[0], c.shape[0]
-    w = frequency_grid(dt)
-    L = open_loop_response(c, g, dt, w).reshape(n * m, w.size)
-    mg = margins_from_response(L, w)
-    rho = _spectral_radius(np.tile(c, (n, 1)), np.repeat(g, m, axis=0), dt)
-    bad = ~(rho < 1.0)
+    mg = response_margins(c, g, dt)
+    bad = ~closed_loop_stable(np.tile(c, (n, 1)), np.repeat(g, m, axis=0), dt).reshape(n, m)
     out = []
     for a in mg:
         a = a.copy()
         a[bad] = math.nan
-        out.append(a if single and m == 1 else a.reshape(n, m))
-    if single:
-        out = [a.reshape(n) for a in out]
+        out.append(a.reshape(n) if single else a)
     return Margins(*out)
 
 
-__all__ = ["Margins", "loop_margins", "margins_from_response", "open_loop_response", "frequency_grid",
+__all__ = ["Margins", "loop_margins", "response_margins", "closed_loop_stable", "margins_from_response", "open_loop_response", "frequency_grid",
            "W_MIN", "N_GRID"]

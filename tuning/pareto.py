@@ -10,10 +10,12 @@ the worst case over the scaled plants.
 
 Constraints (g <= 0 feasible, each scaled by its limit so violations are comparable):
 speed-loop phase margin >= ``pm_min_deg`` (default 45 deg), gain margin >= ``gm_min_db``
-(8 dB), peak sensitivity Ms <= ``ms_max`` (1.7), all from :func:`tuning.margins.loop_margins`
-(worst case over the inertia set); the step settles (tail error <= the 2 % band, the
-tuning cost's tail rule). An unstable or diverged candidate violates every constraint
-by :data:`UNSTABLE_VIOLATION` and its objectives are :data:`WORST`.
+(8 dB), peak sensitivity Ms <= ``ms_max`` (1.7), all with the definitions of
+:func:`tuning.margins.loop_margins` (worst case over the inertia set); the step settles
+(tail error <= the 2 % band, the tuning cost's tail rule). A diverged candidate, or one
+that meets all of these but whose closed loop is unstable (eigenvalues, checked only for
+those), violates every constraint by :data:`UNSTABLE_VIOLATION`; a diverged or unsettled
+candidate's objectives are :data:`WORST`.
 
 Optimizer. pymoo's NSGA-II (Deb et al. 2002; SBX crossover, polynomial mutation,
 crowding-distance survival), population ``pop_size``, ``generations`` generations
@@ -117,8 +119,13 @@ class StepObjectives:
         self.evaluations = 0
 
     def __call__(self, g: np.ndarray):
-        """(F [n, k], G [n, 4], margins [n, 3] = worst pm, gm, ms) of gain rows g [n, 6]."""
-        from tuning.margins import loop_margins
+        """(F [n, k], G [n, 4], margins [n, 3] = worst pm, gm, ms) of gain rows g [n, 6].
+
+        Margins are NaN where a row diverged or (among the rows that meet every other
+        constraint) where the closed loop is unstable; an infeasible row's margins come
+        from its frequency response alone (they only rank infeasible rows).
+        """
+        from tuning.margins import closed_loop_stable, response_margins
         from tuning.tune import BAND
 
         g = np.atleast_2d(g)
@@ -133,14 +140,15 @@ class StepObjectives:
             F[:, j] = v.max(axis=1)
         F[bad | ~np.all(np.isfinite(F), axis=1)] = WORST
         c = self.problem.coeffs.reshape(m, -1)
-        mg = loop_margins(None, "fopi", g, dt=self.problem.dt, coeffs=c)
-        pm = mg.pm_deg.min(axis=1)
-        gm = mg.gm_db.min(axis=1)
-        ms = mg.ms.max(axis=1)
-        unstable = ~np.isfinite(ms)
         k = self.constraints
-        G = np.zeros((n, 4))
+        G = np.full((n, 4), UNSTABLE_VIOLATION)
+        pm, gm, ms = (np.full(n, math.nan) for _ in range(3))
+        live = ~(sc.diverged.reshape(n, m).any(axis=1))     # a diverged row is infeasible anyway
+        if live.any():
+            mg = response_margins(c, g[live], self.problem.dt)
+            pm[live], gm[live], ms[live] = mg.pm_deg.min(axis=1), mg.gm_db.min(axis=1), mg.ms.max(axis=1)
         with np.errstate(invalid="ignore"):
+            G[:, :3] = 0.0
             if k.pm_min_deg is not None:
                 G[:, 0] = (k.pm_min_deg - np.minimum(pm, 180.0)) / k.pm_min_deg
             if k.gm_min_db is not None:
@@ -149,8 +157,16 @@ class StepObjectives:
                 G[:, 2] = (ms - k.ms_max) / k.ms_max
             tail = np.asarray(sc.tail_err, dtype=float).reshape(n, m).max(axis=1)
             G[:, 3] = np.minimum((tail - BAND) / BAND, UNSTABLE_VIOLATION)
-        G[unstable] = UNSTABLE_VIOLATION
         G[~np.isfinite(G)] = UNSTABLE_VIOLATION
+        # the eigenvalue test only where the row would otherwise be feasible (the rest is
+        # infeasible whatever its stability); an unstable row gets no margins
+        cand = np.nonzero(np.all(G <= 0.0, axis=1))[0]
+        if cand.size:
+            ok = closed_loop_stable(np.tile(c, (cand.size, 1)), np.repeat(g[cand], m, axis=0),
+                                    self.problem.dt).reshape(cand.size, m).all(axis=1)
+            bad = cand[~ok]
+            G[bad] = UNSTABLE_VIOLATION
+            pm[bad] = gm[bad] = ms[bad] = math.nan
         return F, G, np.column_stack([pm, gm, ms])
 
 
