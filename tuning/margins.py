@@ -49,8 +49,8 @@ from twin.fractional import integrator_coefficients
 
 W_MIN = 1e-2
 """Lowest frequency of the grid [rad/s] (two decades below the lowest default speed crossover)."""
-N_GRID = 600
-"""Grid points from W_MIN to the Nyquist frequency pi/dt (about 90 per decade at dt = 1e-4 s)."""
+N_GRID = 400
+"""Grid points from W_MIN to the Nyquist frequency pi/dt (about 60 per decade at dt = 1e-4 s)."""
 
 
 class Margins(NamedTuple):

@@ -13,9 +13,12 @@ speed-loop phase margin >= ``pm_min_deg`` (default 45 deg), gain margin >= ``gm_
 (8 dB), peak sensitivity Ms <= ``ms_max`` (1.7), all with the definitions of
 :func:`tuning.margins.loop_margins` (worst case over the inertia set); the step settles
 (tail error <= the 2 % band, the tuning cost's tail rule). A diverged candidate, or one
-that meets all of these but whose closed loop is unstable (eigenvalues, checked only for
-those), violates every constraint by :data:`UNSTABLE_VIOLATION`; a diverged or unsettled
-candidate's objectives are :data:`WORST`.
+that meets all of these but whose closed loop is unstable (eigenvalues of the closed-loop
+matrix), violates every constraint by :data:`UNSTABLE_VIOLATION`; a diverged or unsettled
+candidate's objectives are :data:`WORST`. To save time the eigenvalue test runs on the
+final population, not in every generation: a loop that settles inside the band, meets
+the margins and is still unstable (only a mode slower than the horizon could) may steer
+the search, but never reaches the reported front.
 
 Optimizer. pymoo's NSGA-II (Deb et al. 2002; SBX crossover, polynomial mutation,
 crowding-distance survival), population ``pop_size``, ``generations`` generations
@@ -118,14 +121,35 @@ class StepObjectives:
         self.constraints = constraints
         self.evaluations = 0
 
+    check_stability = True
+    """Run the eigenvalue test in every call (:func:`pareto_front` turns it off during the
+    search and applies it to the final front)."""
+
+    def mark_unstable(self, g, G, pm, gm, ms) -> np.ndarray:
+        """Eigenvalue test of the rows that meet every constraint; unstable ones become infeasible
+        (G = UNSTABLE_VIOLATION, margins NaN), in place. Returns their indices."""
+        from tuning.margins import closed_loop_stable
+
+        m = self.problem.n_plants
+        c = self.problem.coeffs.reshape(m, -1)
+        cand = np.nonzero(np.all(G <= 0.0, axis=1))[0]
+        if cand.size == 0:
+            return cand
+        ok = closed_loop_stable(np.tile(c, (cand.size, 1)), np.repeat(g[cand], m, axis=0),
+                                self.problem.dt).reshape(cand.size, m).all(axis=1)
+        bad = cand[~ok]
+        G[bad] = UNSTABLE_VIOLATION
+        pm[bad] = gm[bad] = ms[bad] = math.nan
+        return bad
+
     def __call__(self, g: np.ndarray):
         """(F [n, k], G [n, 4], margins [n, 3] = worst pm, gm, ms) of gain rows g [n, 6].
 
-        Margins are NaN where a row diverged or (among the rows that meet every other
-        constraint) where the closed loop is unstable; an infeasible row's margins come
-        from its frequency response alone (they only rank infeasible rows).
+        Margins are NaN where a row diverged or (with ``check_stability``, among the rows
+        that meet every other constraint) where the closed loop is unstable; an infeasible
+        row's margins come from its frequency response alone (they only rank infeasible rows).
         """
-        from tuning.margins import closed_loop_stable, response_margins
+        from tuning.margins import response_margins
         from tuning.tune import BAND
 
         g = np.atleast_2d(g)
@@ -158,15 +182,8 @@ class StepObjectives:
             tail = np.asarray(sc.tail_err, dtype=float).reshape(n, m).max(axis=1)
             G[:, 3] = np.minimum((tail - BAND) / BAND, UNSTABLE_VIOLATION)
         G[~np.isfinite(G)] = UNSTABLE_VIOLATION
-        # the eigenvalue test only where the row would otherwise be feasible (the rest is
-        # infeasible whatever its stability); an unstable row gets no margins
-        cand = np.nonzero(np.all(G <= 0.0, axis=1))[0]
-        if cand.size:
-            ok = closed_loop_stable(np.tile(c, (cand.size, 1)), np.repeat(g[cand], m, axis=0),
-                                    self.problem.dt).reshape(cand.size, m).all(axis=1)
-            bad = cand[~ok]
-            G[bad] = UNSTABLE_VIOLATION
-            pm[bad] = gm[bad] = ms[bad] = math.nan
+        if self.check_stability:
+            self.mark_unstable(g, G, pm, gm, ms)
         return F, G, np.column_stack([pm, gm, ms])
 
 
@@ -284,6 +301,7 @@ def pareto_front(plant, kind: str, *, objectives=DEFAULT_OBJECTIVES, constraints
     prob = TuningProblem(p, space, step_rpm, duration, dt,
                          inertia=None if inertia is None else tuple(inertia))
     obj = StepObjectives(prob, kind, objectives, constraints)
+    obj.check_stability = False   # during the search: the eigenvalue test runs on the result below
 
     class _CB(Callback):
         def notify(self, algorithm):
@@ -294,7 +312,9 @@ def pareto_front(plant, kind: str, *, objectives=DEFAULT_OBJECTIVES, constraints
     res = minimize(_pymoo_problem(obj, space.lo, space.hi), NSGA2(pop_size=int(pop_size)),
                    ("n_gen", int(generations)), seed=int(seed), verbose=False, callback=_CB())
     pop = res.pop
-    X, F, G = pop.get("X"), pop.get("F"), pop.get("G")
+    X, F, G = pop.get("X"), pop.get("F"), np.array(pop.get("G"), dtype=float)
+    nan = np.full(len(X), math.nan)
+    obj.mark_unstable(space.physical_matrix(X), G, nan.copy(), nan.copy(), nan.copy())
     cv = np.maximum(G, 0.0).sum(axis=1)
     feas = cv <= 0.0
     closest = None
@@ -318,6 +338,7 @@ def pareto_front(plant, kind: str, *, objectives=DEFAULT_OBJECTIVES, constraints
     _, uniq = np.unique(np.round(Ff, 12), axis=0, return_index=True)
     Xf, Ff = Xf[np.sort(uniq)], Ff[np.sort(uniq)]
     gains = space.physical_matrix(Xf)
+    obj.check_stability = True
     _, _, margins = obj(gains)
     obj.evaluations -= len(gains)  # the re-evaluation for the margins is bookkeeping, not search
     order = np.argsort(Ff[:, 0])

@@ -50,14 +50,14 @@ def test_margins_agree_with_python_control(plant_name, g):
         g[3:5] *= 60 / (2 * math.pi) / 50
     pm, gm, ms = loop_margins(plant, "pi" if g[2] == g[5] == 1 else "fopi", g)
     want_pm, want_gm, want_ms = _ct_margins(plant, g)
-    # issue 17 asks 0.2 dB / 0.5 deg; measured <= 0.002 on these six cases. 0.05 deg / 0.05 dB
-    # bounds the linear interpolation between our 600 log-spaced points (~90 per decade)
+    # issue 17 asks 0.2 dB / 0.5 deg; measured <= 0.005 on these six cases. 0.05 deg / 0.05 dB
+    # bounds the linear interpolation between our 400 log-spaced points (~60 per decade)
     assert pm[0] == pytest.approx(want_pm, abs=0.05)
     if math.isfinite(want_gm):
         assert gm[0] == pytest.approx(want_gm, abs=0.05)
     else:
         assert gm[0] == math.inf
-    # Ms: max over our 600 points vs 8,000: a peak between grid points is missed by < 0.5 %
+    # Ms: max over our 400 points vs 8,000: a peak between grid points is missed by < 0.5 %
     assert ms[0] == pytest.approx(want_ms, rel=0.005)
 
 
