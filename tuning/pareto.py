@@ -414,13 +414,14 @@ def pareto_text(pi: ParetoFront, fopi: ParetoFront, cmp: dict) -> str:
     c = cmp["coverage"]
     lines.append(f"  coverage: FOPI covers {100 * c['fopi_over_pi']:.0f} % of the PI front, PI covers "
                  f"{100 * c['pi_over_fopi']:.0f} % of the FOPI front")
-    lines.append(f"  HV reference (normalized 1.1 = nadir + 10 %): "
-                 + ", ".join(f"{o} {v:.4g}" for o, v in zip(cmp["objectives"], cmp["reference_point"])))
+    lines.append("  HV reference point (normalized 1.1 = the joint nadir + 10 %):")
+    lines.append("    " + ", ".join(f"{o} {v:.4g}" for o, v in zip(cmp["objectives"], cmp["reference_point"])))
     for name in ("pi", "fopi"):
         w = cmp["union_front"][name]
+        lines.append(f"  {name} on the joint front: {w['points_on_union_front']} points ({100 * w['share']:.0f} %)")
         rng = "; ".join(f"{o} {r[0]:.3g}..{r[1]:.3g}" for o, r in w["ranges"].items() if r is not None)
-        lines.append(f"  {name} on the joint front: {w['points_on_union_front']} ({100 * w['share']:.0f} %)"
-                     + (f": {rng}" if rng else ""))
+        if rng:
+            lines.append(f"    {rng}")
     return "\n".join(line[:80] for line in lines)
 
 

@@ -217,9 +217,8 @@ def table1_text(t1: dict) -> str:
         out.append(f"init-IOPI -> opt-FOPI: overshoot -{imp['overshoot_pct']:.1f} %, peak time "
                    f"-{imp['peak_time_s']:.1f} %, settling -{imp['settling_time_s']:.1f} %")
         c = t1["checks"][name]
-        out.append(f"opt-FOPI beats opt-IOPI: all 3 metrics {c['fopi_beats_pi_all_metrics']}, "
-                   f"ITAE {c['fopi_beats_pi_itae']}; >= paper opt-FOPI row "
-                   f"{c['fopi_at_least_paper_opt_fopi']}"[:80])
+        out.append(f"opt-FOPI beats opt-IOPI on all 3 metrics {c['fopi_beats_pi_all_metrics']}, ITAE "
+                   f"{c['fopi_beats_pi_itae']}; paper's opt-FOPI row met {c['fopi_at_least_paper_opt_fopi']}")
         cmp_ = (t1.get("comparison") or {}).get(name)
         if cmp_:
             hv, cov = cmp_["hypervolume"], cmp_["coverage"]

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import textwrap
 from pathlib import Path
 
 from tuning.progress import ProgressBar
@@ -106,7 +107,7 @@ def result_table(res, arm: dict | None) -> str:
         lines.append(f"  {label:<22}{_fmt(m[key], spec):>24}{a:>24}")
     if arm is not None and arm.get("note"):
         lines.append(f"  arm: {arm['note']}"[:80])
-    lines.append(f"  stop: {res.message}"[:80])
+    lines += textwrap.wrap(f"stop: {res.message}", 78, initial_indent="  ", subsequent_indent="    ")
     return "\n".join(lines)
 
 
