@@ -288,11 +288,12 @@ def pareto_front(plant, kind: str, *, objectives=DEFAULT_OBJECTIVES, constraints
     from pymoo.core.callback import Callback
     from pymoo.optimize import minimize
 
-    from tuning.tune import TuningProblem, _resolve_plant, default_scope, search_space
+    from tuning.tune import TuningProblem, default_scope, search_space
+    from twin.plants import get_plant
 
     Config.warnings["not_compiled"] = False
     t0 = time.perf_counter()
-    p = _resolve_plant(plant)
+    p = get_plant(plant) if isinstance(plant, str) else plant
     objectives = parse_objectives(",".join(objectives))
     for name, v in (("pop_size", pop_size), ("generations", generations)):
         if isinstance(v, bool) or int(v) != v or v < (4 if name == "pop_size" else 1):

@@ -318,7 +318,7 @@ def run(args: argparse.Namespace) -> int:
           f"Ms {margins['ms'] or float('nan'):.2f}" if margins["stable"] else "  speed loop: unstable (small signal)")
     robust = None
     if inertia is not None:
-        from tuning.robust import inertia_sweep, sweep_text
+        from tuning.sweep import inertia_sweep, sweep_text
 
         sets = {res.kind.upper(): res.gains}
         if res.seed is not None:
