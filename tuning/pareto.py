@@ -202,6 +202,8 @@ class ParetoFront:
         feasible: Feasible candidates in the final population.
         closest: If no candidate is feasible: ``{"gains", "violation", "binding"}`` of the
             least-violating one (else None).
+        history: With ``score``: the lowest score of a feasible member per generation
+            (entry 0: the initial population; inf while none is feasible), else empty.
     """
 
     kind: str
@@ -213,6 +215,7 @@ class ParetoFront:
     wall_s: float
     feasible: int
     closest: dict | None = None
+    history: tuple = ()
 
     def as_dict(self) -> dict:
         """JSON-able: one entry per front point (gains, objectives, margins)."""
@@ -224,7 +227,8 @@ class ParetoFront:
                         "objectives": dict(zip(self.objectives, map(float, f))),
                         "pm_deg": _num(m[0]), "gm_db": _num(m[1]), "ms": _num(m[2])})
         return {"controller": self.kind, "points": pts, "evaluations": self.evaluations,
-                "wall_s": self.wall_s, "feasible_in_population": self.feasible, "closest": self.closest}
+                "wall_s": self.wall_s, "feasible_in_population": self.feasible, "closest": self.closest,
+                "history": [float(h) for h in self.history]}
 
 
 def _num(v) -> float | None:
@@ -262,7 +266,7 @@ def _pymoo_problem(obj: StepObjectives, lo, hi):
 def pareto_front(plant, kind: str, *, objectives=DEFAULT_OBJECTIVES, constraints: Constraints = Constraints(),
                  scope=None, pop_size: int = 100, generations: int = 100, seed: int = 0,
                  step_rpm: float = 400.0, duration: float = 0.5, dt: float = 1e-4, inertia=None,
-                 callback=None) -> ParetoFront:
+                 callback=None, score=None) -> ParetoFront:
     """NSGA-II front of one family on ``plant`` (module docstring).
 
     Args:
@@ -278,6 +282,8 @@ def pareto_front(plant, kind: str, *, objectives=DEFAULT_OBJECTIVES, constraints
         inertia: Optional factors on J [-] (worst case).
         callback: ``callback(generation, feasible)`` after each generation (0 = the initial
             population; feasible = feasible members of the population).
+        score: Optional ``score(F[n, k]) -> [n]``: its lowest value over the feasible
+            members is recorded per generation (``ParetoFront.history``, a convergence curve).
 
     Raises:
         ParameterError: bad names / counts, or no candidate meets the constraints (the
@@ -304,10 +310,15 @@ def pareto_front(plant, kind: str, *, objectives=DEFAULT_OBJECTIVES, constraints
     obj = StepObjectives(prob, kind, objectives, constraints)
     obj.check_stability = False   # during the search: the eigenvalue test runs on the result below
 
+    history = []
+
     class _CB(Callback):
         def notify(self, algorithm):
+            cv = algorithm.pop.get("CV").ravel()
+            if score is not None:
+                Fp = algorithm.pop.get("F")[cv <= 0.0]
+                history.append(float(np.min(score(Fp))) if len(Fp) else math.inf)
             if callback is not None:
-                cv = algorithm.pop.get("CV")
                 callback(algorithm.n_gen - 1, float(np.sum(cv <= 0.0)))
 
     res = minimize(_pymoo_problem(obj, space.lo, space.hi), NSGA2(pop_size=int(pop_size)),
@@ -344,7 +355,7 @@ def pareto_front(plant, kind: str, *, objectives=DEFAULT_OBJECTIVES, constraints
     obj.evaluations -= len(gains)  # the re-evaluation for the margins is bookkeeping, not search
     order = np.argsort(Ff[:, 0])
     return ParetoFront(kind, objectives, gains[order], Ff[order], margins[order], obj.evaluations,
-                       time.perf_counter() - t0, int(feas.sum()), closest)
+                       time.perf_counter() - t0, int(feas.sum()), closest, tuple(history))
 
 
 def _fmt(v) -> str:

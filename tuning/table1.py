@@ -85,7 +85,7 @@ def fit_init_gains(*, rng, particles: int = 40, iterations: int = 40, target: di
                   "cost": res.cost, "evaluations": res.evaluations}
 
 
-def pick_from_front(front, init_metrics: dict) -> int:
+def pick_from_front(front, init_metrics: dict) -> int:  # the rule's score: also the rows' history
     """The Table-1 rule: the front point with the largest guaranteed improvement over init-IOPI.
 
     Minimizes max_m (metric_m / init-IOPI metric_m) over overshoot, peak and settling time
@@ -130,8 +130,10 @@ def table1(*, seed: int = 0, particles: int = 100, iterations: int = 50, callbac
         entries = [("init-IOPI", init, it0, m0, None)]
         fr = {}
         for label, kind in (("opt-IOPI", "pi"), ("opt-FOPI", "fopi")):
+            scale = np.array([m0.as_dict()[k] for k in METRIC_KEYS])
             front = pareto_front(plant, kind, objectives=TABLE1_OBJECTIVES, scope=scope, pop_size=particles,
-                                 generations=iterations + 1, seed=seed, callback=callback)
+                                 generations=iterations + 1, seed=seed, callback=callback,
+                                 score=lambda F, s=scale: np.max(F / s, axis=1))
             fr[kind] = front
             k = pick_from_front(front, m0.as_dict())
             g = _gains_from_row(front.gains[k], kind)
@@ -150,6 +152,7 @@ def table1(*, seed: int = 0, particles: int = 100, iterations: int = 50, callbac
                          "evaluations": front.evaluations if front else 0,
                          "wall_s": front.wall_s if front else 0.0,
                          "front_points": len(front.F) if front else 0,
+                         "history": list(front.history) if front else [],
                          "paper": PAPER_TABLE1.get(label)})
     improvement = {}
     for name in TABLE1_PLANTS:

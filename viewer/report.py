@@ -333,7 +333,12 @@ def _table1_report(data: Mapping, *, source: str) -> Report:
         figs.append(Image(f"Table 1 on {plant} as bars: twin (colour) vs the paper (grey, hatched)",
                           figures.metrics_vs_paper(table_m, paper_rows, title=f"Table 1, plant {plant}")))
         hist = {r["row"]: r["history"] for r in rows if r["plant"] == plant and r.get("history")}
-        if hist:
+        if hist and data.get("selection"):   # rows picked from NSGA-II fronts (issue 17)
+            figs.append(Image(f"NSGA-II convergence on {plant}: per generation, the best score of the selection "
+                              "rule (max over the 3 metrics of metric / init-IOPI) in the feasible population",
+                              figures.convergence(hist, title=f"convergence, plant {plant}",
+                                                  ylabel="best score (max metric / init-IOPI)")))
+        elif hist:
             figs.append(Image(f"PSO convergence on {plant} (like the paper's Figure 9)",
                               figures.convergence(hist, title=f"convergence, plant {plant}", ylabel="best cost (ITAE)")))
         sections.append(Section(f"Plant {plant}", tuple(items + figs)))
