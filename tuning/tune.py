@@ -9,6 +9,8 @@ ITAE, step metrics and tail error computed while simulating, no stored responses
 - not settled / oscillating: e_tail = max |ref - w| / |step| over the last
   ``TAIL_FRACTION`` of the horizon (every sample); if e_tail > band: x (1 + PENALTY (e_tail - band) / band);
 - ``max_overshoot_pct``: overshoot above it: x (1 + PENALTY * excess [pp]);
+- ``overshoot_cap`` (the FOPI dominance rule, below): the same, 100 times steeper
+  (x (1 + 100 PENALTY * excess [pp])), so the swarm ends at or under the cap;
 - ``dominate`` (StepMetrics): any of overshoot / peak time / settling time worse than the
   given metrics: x (1 + PENALTY * sum of relative excesses) (used by the Table 1 FOPI
   row: "minimize ITAE without being worse than opt-IOPI on any metric").
@@ -25,7 +27,7 @@ Gains are searched in log10 coordinates (:mod:`tuning.space`).
 
 FOPI contains PI at lambda = 1, so ``tune_controller(kind="fopi")`` first tunes the PI
 (same scope, budget and seed) and seeds the FOPI swarm with it, under the dominance rule:
-the FOPI run is limited to the PI's overshoot, and a FOPI result worse than that PI on
+the FOPI run's overshoot is capped (steep penalty) just under the PI's, and a FOPI result worse than that PI on
 ITAE or on overshoot is replaced by the PI gains (lambda = 1, said in the message). So
 plain ``tune --controller fopi`` never ends worse than ``--controller pi`` on both.
 """
@@ -52,6 +54,9 @@ LAMBDA_RANGE = (0.5, 1.5)
 TAIL_FRACTION = 0.2
 PENALTY = 10.0
 BAND = 0.02
+CAP_MARGIN_PP = 0.01
+"""The FOPI dominance rule aims this far under the PI's overshoot [percentage points]: the
+steep penalty's optimum sits a hair above its cap, and the rule accepts no excess at all."""
 
 # default_scope: crossover ranges [rad/s] and PI-zero ranges (ki/kp) [rad/s]
 CURRENT_CROSSOVER = (100.0, 1.0e4)
@@ -180,6 +185,7 @@ class TuningProblem:
         max_overshoot_pct: Optional overshoot limit [%].
         dominate: Optional metrics the result must not be worse than.
         load: Optional load torque samples [T] [N m].
+        overshoot_cap: Optional hard-ish overshoot limit [%] (steep penalty; the FOPI rule).
         inertia: Optional factors on J [-] (:mod:`tuning.robust`): the cost of a candidate
             is then the WORST (largest) penalized cost over the scaled plants.
     """
@@ -193,6 +199,7 @@ class TuningProblem:
     dominate: StepMetrics | None = None
     load: np.ndarray | None = None
     inertia: tuple[float, ...] | None = None
+    overshoot_cap: float | None = None
     coeffs: np.ndarray = field(init=False)
     ref: np.ndarray = field(init=False)
 
@@ -251,6 +258,8 @@ class TuningProblem:
         f = 1.0 + PENALTY * np.maximum(0.0, sc.tail_err - BAND) / BAND
         if self.max_overshoot_pct is not None:
             f *= 1.0 + PENALTY * np.maximum(0.0, sc.overshoot_pct - self.max_overshoot_pct)
+        if self.overshoot_cap is not None:
+            f *= 1.0 + 100.0 * PENALTY * np.maximum(0.0, sc.overshoot_pct - self.overshoot_cap)
         if self.dominate is not None:
             d = self.dominate
             st = sc.settle_time
@@ -372,8 +381,8 @@ def tune_controller(plant, kind: str = "pi", *, step_rpm: float = 400.0, duratio
     """Tune cascaded PI-PI or FOPI-FOPI gains on ``plant`` by ITAE (see module docstring).
 
     FOPI never worse than its PI seed (``dominance=True``, the default when seeded): the
-    FOPI swarm is seeded with the PI gains (lambda = 1) and constrained to the PI's
-    overshoot (``max_overshoot_pct`` lowered to it); if the result is still worse than
+    FOPI swarm is seeded with the PI gains (lambda = 1) and its overshoot capped at the
+    PI's minus CAP_MARGIN_PP (``overshoot_cap``, a steep penalty); if the result is still worse than
     the PI on ITAE or on overshoot (kernel numbers, worst case over ``inertia``), the PI
     gains are kept and the message says that lambda stays at 1.
 
@@ -449,8 +458,8 @@ def tune_controller(plant, kind: str = "pi", *, step_rpm: float = 400.0, duratio
     if rule:
         seed_itae, seed_os = _itae_overshoot(problem, seed_gains)
         if math.isfinite(seed_os):
-            lim = seed_os if max_overshoot_pct is None else min(max_overshoot_pct, seed_os)
-            problem = TuningProblem(p, space, step_rpm, duration, dt, lim, dominate, ld, inert)
+            problem = TuningProblem(p, space, step_rpm, duration, dt, max_overshoot_pct, dominate, ld, inert,
+                                    overshoot_cap=max(0.0, seed_os - CAP_MARGIN_PP))
 
     budget = int(particles) * (int(iterations) + 1)
     if method == "pso":
