@@ -99,9 +99,11 @@ class Constraints:
     NAMES = ("phase margin", "gain margin", "Ms", "settling")
 
     def as_dict(self) -> dict:
-        """The limits as a plain dict."""
+        """The limits as a plain dict (settle_band: the tuning cost's band, a fraction of the step)."""
+        from tuning.tune import BAND
+
         return {"pm_min_deg": self.pm_min_deg, "gm_min_db": self.gm_min_db, "ms_max": self.ms_max,
-                "settle_band": 0.02}
+                "settle_band": BAND}
 
 
 class StepObjectives:
