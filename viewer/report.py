@@ -128,6 +128,9 @@ def load_json(path: str | os.PathLike, formats: Sequence[str | None]) -> dict:
         if None in formats:
             valid += " or a single tune result (fields " + ", ".join(TUNE_KEYS) + ")"
         raise DataError(f"{p}: format {fmt_!r} is not what this report reads; valid: {valid}")
+    if fmt_ == "tune/1" and data.get("mode") == "pareto":
+        raise DataError(f"{p}: a 'servotwin tune --pareto' result; the report does not show Pareto fronts yet "
+                        "(issue 17 part 5): use the figure of its --plot")
     missing = [k for k in REQUIRED[fmt_] if k not in data]
     if missing:
         raise DataError(f"{p}: a {fmt_ or 'tune'} result needs the field(s) {', '.join(missing)}; "

@@ -162,6 +162,10 @@ def test_cli_pareto_json(tmp_path, capsys):
         for pt in fr["points"]:
             assert pt["pm_deg"] >= 45 and pt["gm_db"] >= 8 and pt["ms"] <= 1.7
     assert png.stat().st_size > 1000
+    # the HTML report does not show fronts yet (issue 17 part 5): it says so, exit 2, writes nothing
+    capsys.readouterr()
+    assert main(["report", "--tune", str(out), "--out", str(tmp_path / "rep")]) == 2
+    assert "--pareto" in capsys.readouterr().err and not (tmp_path / "rep").exists()
 
 
 @pytest.mark.parametrize("argv, msg", [
