@@ -136,25 +136,40 @@ def _spectral_radius(coeffs, g, dt):
     return np.max(np.abs(np.linalg.eigvals(M)), axis=1)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True)
 def _sections(kp, ki, d, al, be, tust, zi):
-    """kp + ki tust(z) (d + sum_j be_j (1 + z^-1) / (1 - al_j z^-1)) [n, G] (compiled loop)."""
+    """kp + ki tust(z) (d + sum_j be_j (1 + z^-1) / (1 - al_j z^-1)) [n, G] (compiled loop).
+
+    Real arithmetic: (1 + q) / (1 - a q) = (1 + q) conj(1 - a q) / |1 - a q|^2 with q = z^-1
+    (all section poles a are real, |a| < 1, so the denominator never vanishes on |q| = 1).
+    """
     n, m = al.shape
-    out = np.empty((n, zi.size), np.complex128)
+    G = zi.size
+    out = np.empty((n, G), np.complex128)
     for r in prange(n):
-        for k in range(zi.size):
-            z1 = zi[k]
-            acc = d[r] + 0.0j
+        for k in range(G):
+            qr = zi[k].real
+            qi = zi[k].imag
+            sr = d[r]
+            si = 0.0
             for j in range(m):
-                if be[r, j] != 0.0:
-                    acc += be[r, j] * (1.0 + z1) / (1.0 - al[r, j] * z1)
-            out[r, k] = kp[r] + ki[r] * tust[k] * acc
+                a = al[r, j]
+                b = be[r, j]
+                dr = 1.0 - a * qr
+                di = -a * qi
+                inv = b / (dr * dr + di * di)
+                sr += ((1.0 + qr) * dr + qi * di) * inv
+                si += (qi * dr - (1.0 + qr) * di) * inv
+            t = tust[k]
+            out[r, k] = kp[r] + ki[r] * (t * complex(sr, si))
     return out
 
 
 def _controller_response(kp, ki, lam, dt, zi):
     """C(z) [n, G] of FOPI rows at z^-1 = zi [G] (section sums, no polynomial expansion)."""
     d, al, be = integrator_coefficients(lam, dt)
+    if np.all(np.asarray(lam) == 1.0):   # integer PI: the sections are exactly zero (d = 1, beta = 0)
+        al, be = np.zeros((len(d), 0)), np.zeros((len(d), 0))
     tust = 0.5 * dt * (1.0 + zi) / (1.0 - zi)
     return _sections(np.ascontiguousarray(kp, dtype=float), np.ascontiguousarray(ki, dtype=float),
                      np.ascontiguousarray(d, dtype=float), np.ascontiguousarray(al), np.ascontiguousarray(be),
