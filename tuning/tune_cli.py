@@ -283,9 +283,12 @@ def run(args: argparse.Namespace) -> int:
         if args.pareto or args.inertia_range is not None:
             raise ParameterError("--table1 makes its own fronts on the nominal plants; drop --pareto / --inertia-range")
         return _run_table1(args)
+    batch = args.batch is not None or args.variants is not None or args.logs is not None
+    if batch and (args.pareto or args.inertia_range is not None):
+        raise ParameterError("--batch / --variants / --logs tune one controller per job; drop --pareto / --inertia-range")
     if args.pareto:
         return _run_pareto(args)
-    if args.batch is not None or args.variants is not None or args.logs is not None:
+    if batch:
         return _run_batch(args)
     inertia = _inertia(args)
     outputs = output_plan(args)

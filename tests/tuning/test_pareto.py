@@ -174,6 +174,8 @@ def test_cli_pareto_json(tmp_path, capsys):
     (["--pareto", "--ms-max", "0.5"], "ms_max"),
     (["--pareto", "--ms-max", "1.0001", "--pm-min", "89", "--particles", "6", "--iterations", "1"], "binding"),
     (["--table1", "--pareto"], "drop --pareto"),
+    (["--variants", "payload=0,5", "--inertia-range", "0.5,2"], "drop --pareto / --inertia-range"),
+    (["--pareto", "--max-overshoot", "5"], "--max-overshoot is not used"),
 ])
 def test_cli_bad_input_exit_2_one_line_no_file(argv, msg, tmp_path, capsys):
     out = tmp_path / "x.json"
