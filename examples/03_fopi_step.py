@@ -31,7 +31,7 @@ from twin.jsonio import write_json_atomic
 from twin.simulate import simulate
 
 INIT_IOPI = "10,1500,0.00856,0.0844"  # kp_i, ki_i, kp_s, ki_s
-OPT_FOPI = "9.203,1741.9,0.6624,0.011128,0.10975,0.5"  # kp_i, ki_i, lambda_i, kp_s, ki_s, lambda_s
+OPT_FOPI = "6.9206,1723.4,1.2105,0.012829,0.056473,0.50028"  # kp_i, ki_i, lambda_i, kp_s, ki_s, lambda_s
 PAPER = {"init-IOPI": (13.8, 0.157, 0.337), "opt-FOPI": (8.0, 0.108, 0.229)}  # Table 1: OS %, Tp s, Ts s
 
 

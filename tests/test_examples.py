@@ -66,15 +66,15 @@ def test_03_fopi_step(tmp_path):
     assert_png(tmp_path / "fopi_step.png")
     rows = json.loads((tmp_path / "fopi_step.json").read_text())["rows"]
     init, fopi = rows["init-IOPI"]["metrics"], rows["opt-FOPI"]["metrics"]
-    # docs/table1.md (seed 0): init-IOPI 13.85 % / 0.1549 s / 0.3423 s, opt-FOPI 11.92 % / 0.0550 s / 0.1124 s.
+    # docs/table1.md (seed 0): init-IOPI 13.85 % / 0.1549 s / 0.3423 s, opt-FOPI 6.55 % / 0.0715 s / 0.1328 s.
     # The example's gains are those rounded to 4-5 digits: 0.1 pp on overshoot, 2 samples (2e-4 s) on peak time,
     # 2 ms on settling time (a band crossing moves with the rounding)
     assert init["overshoot_pct"] == pytest.approx(13.85, abs=0.1)
     assert init["peak_time_s"] == pytest.approx(0.1549, abs=2e-4)
     assert init["settling_time_s"] == pytest.approx(0.3423, abs=2e-3)
-    assert fopi["overshoot_pct"] == pytest.approx(11.92, abs=0.1)
-    assert fopi["peak_time_s"] == pytest.approx(0.0550, abs=2e-4)
-    assert fopi["settling_time_s"] == pytest.approx(0.1124, abs=2e-3)
+    assert fopi["overshoot_pct"] == pytest.approx(6.55, abs=0.1)
+    assert fopi["peak_time_s"] == pytest.approx(0.0715, abs=2e-4)
+    assert fopi["settling_time_s"] == pytest.approx(0.1328, abs=2e-3)
     assert rows["opt-FOPI"]["itae"] < rows["init-IOPI"]["itae"]
 
 
