@@ -136,8 +136,8 @@ HUGE = [1e9, 1e9, 1e9, 1e9]
 # The tuned Table-1 gains (servotwin tune --table1 --seed 0, docs/table1.md; per-rpm speed gains)
 TABLE1 = {
     "init-IOPI": ("pi", [10.0, 1500.0, 0.00855976, 0.0844268]),
-    "opt-IOPI": ("pi", [10.9575, 1744.01, 0.0111276, 0.109755]),
-    "opt-FOPI": ("fopi", [9.2032, 1741.92, 0.662361, 0.0111277, 0.109755, 0.500001]),
+    "opt-IOPI": ("pi", [10.8731, 1017.02, 0.0127270, 0.126626]),
+    "opt-FOPI": ("fopi", [6.92057, 1723.40, 1.21054, 0.0128290, 0.0564730, 0.500281]),
 }
 # Commissioning / tuned SI gains used across the project on axis 4 (stand-in INIT_GAINS,
 # test_arm, test_tune, the example)
