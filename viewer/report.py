@@ -128,6 +128,9 @@ def load_json(path: str | os.PathLike, formats: Sequence[str | None]) -> dict:
         if None in formats:
             valid += " or a single tune result (fields " + ", ".join(TUNE_KEYS) + ")"
         raise DataError(f"{p}: format {fmt_!r} is not what this report reads; valid: {valid}")
+    if fmt_ == "tune/1" and data.get("mode") == "pareto":
+        raise DataError(f"{p}: a 'servotwin tune --pareto' result; the report does not show Pareto fronts yet "
+                        "(issue 17 part 5): use the figure of its --plot")
     missing = [k for k in REQUIRED[fmt_] if k not in data]
     if missing:
         raise DataError(f"{p}: a {fmt_ or 'tune'} result needs the field(s) {', '.join(missing)}; "
@@ -402,7 +405,12 @@ def _table1_report(data: Mapping, *, source: str) -> Report:
         figs.append(Image(f"Table 1 on {plant} as bars: twin (colour) vs the paper (grey, hatched)",
                           figures.metrics_vs_paper(table_m, paper_rows, title=f"Table 1, plant {plant}")))
         hist = {r["row"]: r["history"] for r in rows if r["plant"] == plant and r.get("history")}
-        if hist:
+        if hist and data.get("selection"):   # rows picked from NSGA-II fronts (issue 17)
+            figs.append(Image(f"NSGA-II convergence on {plant}: per generation, the best score of the selection "
+                              "rule (max over the 3 metrics of metric / init-IOPI) in the feasible population",
+                              figures.convergence(hist, title=f"convergence, plant {plant}",
+                                                  ylabel="best score (max metric / init-IOPI)")))
+        elif hist:
             figs.append(Image(f"PSO convergence on {plant} (like the paper's Figure 9)",
                               figures.convergence(hist, title=f"convergence, plant {plant}", ylabel="best cost (ITAE)")))
         sections.append(Section(f"Plant {plant}", tuple(items + figs)))
