@@ -1,9 +1,11 @@
 """Speed-loop stability margins of the discrete loop the kernel runs (batched over gain sets).
 
-STAND-IN: this small module exists so that the Pareto / robust tuning can constrain phase
-margin, gain margin and peak sensitivity before the frequency-analysis module of issue 17
-part 1 (branch ``analyze``) is merged. The lead should replace :func:`loop_margins` by
-that module's speed-loop numbers (same definitions) and delete this file.
+The BATCHED evaluator of the margin constraints of Pareto and robust tuning (thousands of
+gain sets per call). ``twin.frequency.analyze`` is the full analysis of ONE gain set (both
+loops, crossovers, bandwidth, phase slope, declared structures; 17-84 ms per call, too slow
+as a constraint on 10,000 candidates); the two are independent computations of the same
+speed-loop margins and are checked against each other (tests/tuning/test_margins.py,
+within 0.05 deg / 0.05 dB on the paper plant's Table 1 rows).
 
 The loop (textbook cascade of :mod:`twin.kernel`, clamps inactive, i.e. the small-signal
 loop). The plant state x_k = [i_k, w_k] obeys x_{k+1} = Phi x_k + Gamma u_k (exact ZOH,
@@ -260,9 +262,6 @@ def response_margins(coeffs, gains, dt: float = 1e-4) -> Margins:
 
 def loop_margins(plant, controller: str, gains, *, dt: float = 1e-4, coeffs=None) -> Margins:
     """Speed-loop (phase margin [deg], gain margin [dB], Ms [-]) of a batch of gain sets.
-
-    STAND-IN for the issue-17 frequency-analysis module (branch ``analyze``): replace by it
-    at merge (same definitions, module docstring).
 
     Args:
         plant: A ``twin.plants.Plant`` (its coefficients), or None with ``coeffs``.

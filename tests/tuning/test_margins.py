@@ -116,3 +116,25 @@ def test_bad_input():
         loop_margins(plant, "fopi", [1.0, 2.0])
     with pytest.raises(ParameterError, match="valid options"):
         loop_margins(plant, "pid", PI)
+
+
+def test_batched_margins_agree_with_the_full_frequency_analysis():
+    """tuning.margins (batched constraint evaluator) against twin.frequency.analyze (the full
+    analysis, itself checked against python-control): two independent computations of the
+    same discrete speed loop."""
+    from twin.frequency import analyze
+    from twin.params import CascadeGains
+    from twin.plants import get_plant
+    plant = get_plant("paper")
+    rows = {"pi": [10.0, 1500.0, 1.0, 0.0086, 0.084, 1.0],
+            "fopi": [9.2032, 1741.9, 0.66236, 0.011128, 0.10975, 0.5]}
+    for kind, g in rows.items():
+        mg = loop_margins(plant, kind, g)
+        full = analyze(plant, CascadeGains.from_list(g if kind == "fopi" else [g[0], g[1], g[3], g[4]], kind)).speed
+        assert full.stable and bool(mg.stable[0])
+        # both evaluate L(exp(j w dt)) exactly; they differ only in how a crossing between grid
+        # points is located (log-log interpolation here, refinement there): measured 0.001 deg /
+        # 0.001 dB / 2e-5 relative in Ms on these rows; 0.05 leaves 50x room for other gains
+        assert mg.pm_deg[0] == pytest.approx(full.phase_margin_deg, abs=0.05)
+        assert mg.gm_db[0] == pytest.approx(full.gain_margin_db, abs=0.05)
+        assert mg.ms[0] == pytest.approx(full.ms, rel=1e-3)  # measured 2e-5
