@@ -55,13 +55,26 @@ from twin.structure import DriveStructure
 from tuning.inverse_model import default_cutoff_hz, fit_inverse, log_column, zero_phase
 
 __all__ = ["EquationErrorFit", "fit_equation_error", "combine", "interval_voltages", "mean_interval_voltage", "fit_voltage_equation", "fit_torque_balance",
-           "hac_intervals", "hac_covariance", "Z95", "HAC_LAGS_PER_CORRELATION", "NOT_IDENTIFIED_HALF_WIDTH"]
+           "hac_intervals", "hac_covariance", "jackknife_half_widths", "Z95", "HAC_LAGS_PER_CORRELATION", "NOT_IDENTIFIED_HALF_WIDTH"]
 
 HAC_LAGS_PER_CORRELATION = 8.0
 """Newey-West bandwidth in filter correlation lengths ``fs / (2 f_c)`` [-] (80 samples at the
 default f_c = fs / 20). The filtered residual's autocorrelation dies out within ~2 correlation
 lengths when it is noise; a misspecified part (aliasing, a hidden term) follows the
 trajectory for longer, hence 8 (measured coverage in docs/diagnosis.md)."""
+JACKKNIFE_BLOCKS = 8
+"""The interval is at least the delete-one-block jackknife's [-]: the fit repeated without each
+of this many consecutive blocks of rows, variance (K - 1) / K sum (b_k - mean b)^2, Student t
+with K - 1 degrees of freedom. Blocks of 1/8 of a log span many filter correlation lengths, so
+the blocks are ~independent for noise, and a misfit that depends on what the drive did in one
+stretch (a clamp, a limit, a speed range) moves the estimate when that stretch is left out; the
+HAC sandwich, built on the residual at one estimate, sees neither (coverage: docs/diagnosis.md)."""
+JACKKNIFE_MAX_LEVERAGE = 0.9
+"""... where no block holds more than this share of the information in any direction [-]
+(largest eigenvalue of M^-1/2 X_k^T X_k M^-1/2, M = X^T X): deleting a block that holds nearly
+all of it (a step response's transient: 0.99-1.0 on a 0.3 s step log) leaves a fit that is no
+replicate but nearly singular, so the jackknife does not apply and the sandwich alone sets
+the interval (drivezoo's 8 s trajectories: 0.35-0.94, dev seed 3008)."""
 NOT_IDENTIFIED_HALF_WIDTH = 0.5
 """A 95 % half-width above this share of the value [-] means "not identified" (the log does
 not pin the parameter: reported as None with a note, never as an absurd interval)."""
@@ -167,12 +180,59 @@ def hac_intervals(x: np.ndarray, resid: np.ndarray, beta: np.ndarray, lags: int,
         (half-width > :data:`NOT_IDENTIFIED_HALF_WIDTH` x |value|, or no finite variance).
     """
     cov = hac_covariance(x, resid, lags)
-    half = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    half = np.fmax(Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None)), jackknife_half_widths(x, resid))
     out: dict = {}
     for k, v, h in zip(names, beta, half):
         ok = np.isfinite(h) and h <= NOT_IDENTIFIED_HALF_WIDTH * abs(v)
         out[k] = (float(v - h), float(v + h)) if ok else None
     return out
+
+
+def jackknife_half_widths(x: np.ndarray, resid: np.ndarray, blocks: int = JACKKNIFE_BLOCKS,
+                          period: int | None = None) -> np.ndarray:
+    """95 % half-widths [p] of a least-squares fit by the delete-one-block jackknife.
+
+    The fit without block k moves by (X_k'^T X_k')^-1 X_k'^T r_k' (X_k', r_k': the rows
+    outside block k; exact for a linear fit at its optimum, one Gauss-Newton step for a
+    nonlinear one, ``x`` its Jacobian); variance (K - 1) / K sum (d_k - mean d)^2, Student t
+    with K - 1 degrees of freedom (:data:`JACKKNIFE_BLOCKS`).
+
+    Args:
+        x: Design matrix or Jacobian [n, p].
+        resid: Residual at the estimate [n].
+        blocks: K consecutive blocks in time.
+        period: Rows per channel when several channels are stacked channel after channel
+            (the time index of a row is ``row % period``); None: one channel.
+
+    Returns:
+        Half-widths [p]; zeros when there are too few rows, or a block holds more than
+        :data:`JACKKNIFE_MAX_LEVERAGE` of the information (the sandwich alone then sets the
+        interval).
+    """
+    n, p = x.shape
+    m = n if period is None else int(period)
+    if m < blocks * max(4 * p, 20):
+        return np.zeros(p)
+    block = np.minimum((np.arange(n) % m) * blocks // m, blocks - 1)
+    xtx, xtr = x.T @ x, x.T @ resid
+    try:
+        w, v = linalg.eigh(xtx)
+    except (linalg.LinAlgError, ValueError):
+        return np.zeros(p)
+    if not w.min() > 1e-12 * max(float(w.max()), 1e-300):
+        return np.zeros(p)
+    isq = (v / np.sqrt(w)) @ v.T  # M^-1/2
+    d = []
+    for k in range(blocks):
+        rows = block == k
+        xk = x[rows]
+        mk = xk.T @ xk
+        if float(linalg.eigvalsh(isq @ mk @ isq).max()) > JACKKNIFE_MAX_LEVERAGE:
+            return np.zeros(p)
+        d.append(linalg.solve(xtx - mk, xtr - xk.T @ resid[rows], assume_a="sym"))
+    d = np.asarray(d)
+    var = (blocks - 1) / blocks * np.sum((d - d.mean(axis=0)) ** 2, axis=0)
+    return float(stats.t.ppf(0.975, blocks - 1)) * np.sqrt(var)
 
 
 def _lags(dt: float, fc: float) -> int:
