@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from tuning.equation_error import (NOT_IDENTIFIED_HALF_WIDTH, combine, fit_equation_error, fit_voltage_equation,
-                                   PI_CONVENTIONS, hac_covariance, hac_intervals, mean_interval_voltage)
+                                   PI_CONVENTIONS, hac_covariance, hac_intervals, jackknife_half_widths,
+                                   mean_interval_voltage)
 from tuning.match import match_log
 from twin.axislog import AxisLog, read_axis_log
 from twin.params import CascadeGains
@@ -113,6 +114,36 @@ def test_hac_intervals_cover_under_correlated_noise():
         ci = hac_intervals(x, 1.0 + 2.0 * xs + e - x @ beta, beta, 80, ("a", "b"))
         hits += ci["b"] is not None and ci["b"][0] <= 2.0 <= ci["b"][1]
     assert 0.88 <= hits / reps <= 0.99, hits
+
+
+def test_block_jackknife_equals_refits_and_covers_at_its_level():
+    """The delete-one-block shift formula against explicit refits without each block (exact for
+    a linear fit), and the jackknife-t interval's coverage: y = 1 + 2 x + AR(1) noise, 200
+    draws, nominal 95 % (binomial sd 1.5 %: [88 %, 99 %] as above)."""
+    from scipy import stats
+    rng = np.random.default_rng(5)
+    n, reps, hits = 4000, 200, 0
+    for r in range(reps):
+        xs = np.cumsum(rng.normal(size=n)) / 30.0 + rng.normal(size=n)
+        e = np.zeros(n)
+        for k in range(1, n):
+            e[k] = 0.9 * e[k - 1] + rng.normal()
+        x = np.column_stack([np.ones(n), xs])
+        y = 1.0 + 2.0 * xs + e
+        beta = np.linalg.lstsq(x, y, rcond=None)[0]
+        half = jackknife_half_widths(x, y - x @ beta)
+        if r == 0:  # the formula is the refit, to rounding
+            edges = np.linspace(0, n, 9).astype(int)
+            est = np.array([np.linalg.lstsq(np.delete(x, np.s_[edges[k]:edges[k + 1]], 0),
+                                            np.delete(y, np.s_[edges[k]:edges[k + 1]]), rcond=None)[0]
+                            for k in range(8)])
+            explicit = stats.t.ppf(0.975, 7) * np.sqrt(7 / 8 * np.sum((est - est.mean(0)) ** 2, 0))
+            assert half == pytest.approx(explicit, rel=1e-8)
+        hits += abs(beta[1] - 2.0) <= half[1]
+    assert 0.88 <= hits / reps <= 0.99, hits
+    # information held by one block (a transient): no jackknife (the sandwich alone)
+    x = np.column_stack([np.ones(n), np.where(np.arange(n) < n // 10, rng.normal(size=n), 0.0)])
+    assert np.all(jackknife_half_widths(x, rng.normal(size=n)) == 0.0)
 
 
 def test_unidentified_parameter_is_none_not_an_absurd_interval():
