@@ -294,6 +294,40 @@ def candidate_reductions(candidates: Sequence[Mapping]) -> bytes:
     return png(fig)
 
 
+def pareto_fronts(fronts: Mapping[str, Sequence[Sequence[float]]], objectives: Sequence[str]) -> bytes:
+    """Pairwise projections of each family's front: ``fronts`` {family: points [n, k]}."""
+    pairs = [(a, b) for a in range(len(objectives)) for b in range(a + 1, len(objectives))] or [(0, 0)]
+    fig = _figure(4.2 * len(pairs), 3.8)
+    for j, (a, b) in enumerate(pairs):
+        ax = fig.add_subplot(1, len(pairs), j + 1)
+        for name, pts in fronts.items():
+            F = np.asarray(pts, dtype=float).reshape(-1, len(objectives))
+            ax.scatter(F[:, a], F[:, b], s=12, label=f"{name} ({len(F)})", color=COLORS.get(name))
+        ax.set_xlabel(objectives[a])
+        ax.set_ylabel(objectives[b])
+        ax.grid(alpha=0.3)
+        if j == 0:
+            ax.legend(fontsize=8)
+    return png(fig)
+
+
+def inertia_sweep(factors: Sequence[float], sets: Mapping[str, Mapping[str, Sequence[float | None]]]) -> bytes:
+    """Overshoot [%] and settling time [s] over the inertia factor, one line per gain set."""
+    fig = _figure(9, 3.6)
+    for j, (key, label) in enumerate((("overshoot_pct", "overshoot [%]"), ("settling_time_s", "settling time [s]"))):
+        ax = fig.add_subplot(1, 2, j + 1)
+        for name, m in sets.items():
+            y = np.array([np.nan if v is None else float(v) for v in m.get(key) or []], dtype=float)
+            if y.size == len(factors):
+                ax.plot(factors, y, marker="o", lw=1.6, label=name, color=COLORS.get(name))
+        ax.set_xscale("log")
+        ax.set_xlabel("J factor [-]")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+    return png(fig)
+
+
 def bode(analysis) -> bytes:
     """Bode plots of both open loops of a ``twin.frequency.CascadeAnalysis``, margins marked (twin.bode)."""
     from twin.bode import draw_bode

@@ -42,7 +42,7 @@ from twin.errors import DataError, StoreError
 from viewer import figures
 from viewer.report_html import (MARKER, PAPER_REF, Cell, Image, Report, Section, Table, check_out_dir, out_plan,
                                 report_images, to_html, write_pdf, write_report)
-from viewer.report_inputs import REQUIRED, validate
+from viewer.report_inputs import PARETO_KEY, REQUIRED, validate
 
 TUNE_KEYS = ("gains", "itae", "metrics", "history")
 """Fields of a single tune result (which has no ``format`` field)."""
@@ -129,8 +129,7 @@ def load_json(path: str | os.PathLike, formats: Sequence[str | None]) -> dict:
             valid += " or a single tune result (fields " + ", ".join(TUNE_KEYS) + ")"
         raise DataError(f"{p}: format {fmt_!r} is not what this report reads; valid: {valid}")
     if fmt_ == "tune/1" and data.get("mode") == "pareto":
-        raise DataError(f"{p}: a 'servotwin tune --pareto' result; the report does not show Pareto fronts yet "
-                        "(issue 17 part 5): use the figure of its --plot")
+        fmt_ = PARETO_KEY  # the fronts of ``servotwin tune --pareto``
     missing = [k for k in REQUIRED[fmt_] if k not in data]
     if missing:
         raise DataError(f"{p}: a {fmt_ or 'tune'} result needs the field(s) {', '.join(missing)}; "
@@ -269,10 +268,75 @@ METRIC_ROWS = (("overshoot_pct", "overshoot [%]"), ("peak_time_s", "peak time [s
                ("rise_time_s", "rise time [s]"), ("settling_time_s", "settling time [s] (2 %)"))
 
 
+def _pareto_report(data: Mapping, *, source: str) -> Report:
+    """Report of ``servotwin tune --pareto``: both fronts, their hypervolumes, where each wins."""
+    from tuning.pareto import OBJECTIVES
+
+    block = data["pareto"]
+    objs = list(block["objectives"])
+    fronts = block["fronts"]
+    cmp_ = block.get("comparison") or {}
+    hv = cmp_.get("hypervolume") or {}
+    cons = block.get("constraints") or {}
+    budget = block.get("budget") or {}
+    overview = Table("run", ("field", "value"), (
+        (text("plant"), text(data.get("plant"))), (text("objectives"), text(", ".join(objs))),
+        (text("optimizer"), text(block.get("optimizer"))),
+        (text("budget per family"), text(", ".join(f"{k} {v}" for k, v in budget.items()))),
+        (text("constraints"), text(", ".join(f"{k} {fmt(v)}" for k, v in cons.items()))),
+        (text("inertia factors"), text(block.get("inertia_factors") or "nominal")), (text("seed"), num(data, "seed", 8))))
+    fam_rows = []
+    for name, fr in fronts.items():
+        on = (cmp_.get("union_front") or {}).get(name) or {}
+        fam_rows.append((text(name), text(len(fr["points"])), text(fmt(hv.get(name))),
+                         text(f"{100 * on['share']:.0f} %" if _is_num(on.get("share")) else "-")))
+    families = Table("the fronts (hypervolume at the common reference point; share of the joint front)",
+                     ("family", "points", "hypervolume", "on the joint front"), tuple(fam_rows))
+    best = []
+    for name, fr in fronts.items():
+        for o in objs:
+            pts = [pt for pt in fr["points"] if _is_num(pt["objectives"].get(o))]
+            if not pts:
+                continue
+            pt = min(pts, key=lambda q: q["objectives"][o])
+            best.append((text(name), text(f"best {o}"),) + tuple(text(fmt(pt["objectives"].get(k))) for k in objs)
+                        + (text(fmt(pt.get("pm_deg"))), text(fmt(pt.get("gm_db"))), text(fmt(pt.get("ms")))))
+    extremes = Table("each front's extreme points", ("family", "point") + tuple(objs) + ("PM [deg]", "GM [dB]", "Ms"),
+                     tuple(best))
+    fig = Image("Pareto fronts, pairwise projections (each point a gain set meeting the margin constraints)",
+                figures.pareto_fronts({name: [[pt["objectives"][o] for o in objs] for pt in fr["points"]]
+                                       for name, fr in fronts.items()},
+                                      [OBJECTIVES[o][2] if o in OBJECTIVES else o for o in objs]))
+    return Report(f"servotwin tune --pareto on {data.get('plant')}", "PI vs FOPI fronts",
+                  (Section("Pareto fronts", (overview, families, extremes, fig)),), source)
+
+
+def _robust_section(robust: Mapping) -> Section:
+    """Overshoot, settling and margins over the inertia factors, per gain set (``tune --inertia-range``)."""
+    sweep = robust["sweep"]
+    factors = list(sweep["factors"])
+    labels = [k for k in sweep if k != "factors"]
+    rows = []
+    for lab in labels:
+        m = sweep[lab]
+        for i, f in enumerate(factors):
+            rows.append((text(lab), text(fmt(f)),) + tuple(text(fmt((m.get(k) or [None] * len(factors))[i]))
+                                                            for k in ("overshoot_pct", "settling_time_s", "itae",
+                                                                      "pm_deg", "gm_db", "ms")))
+    table = Table(f"over J x factors ({robust.get('objective') or 'sweep'})",
+                  ("gains", "J factor", "OS [%]", "Ts [s]", "ITAE", "PM [deg]", "GM [dB]", "Ms"), tuple(rows))
+    fig = Image("overshoot and settling time over the inertia factor (payload)",
+                figures.inertia_sweep(factors, {lab: sweep[lab] for lab in labels}))
+    return Section("Robustness over inertia (payload)", (table, fig))
+
+
 def tune_report(data: Mapping, *, source: str = "") -> Report:
-    """Report of a single tuning (``servotwin tune --json``) or of Table 1 (``table1/1``)."""
+    """Report of a single tuning (``servotwin tune --json``), of Table 1 (``table1/1``) or of
+    Pareto fronts (``tune --pareto``)."""
     if data.get("format") == "table1/1":
         return _table1_report(data, source=source)
+    if data.get("mode") == "pareto":
+        return _pareto_report(data, source=source)
     from twin.plants import get_plant
 
     plant = str(data.get("plant"))
@@ -320,6 +384,8 @@ def tune_report(data: Mapping, *, source: str = "") -> Report:
     sections.append(Section("Frequency response and margins",
                             tuple(_margins_items(data, plant, _gains_from_dict(data["gains"], ctrl), dt,
                                                  f"the tuned {ctrl} gains"))))
+    if data.get("robust"):
+        sections.append(_robust_section(data["robust"]))
     return Report(f"servotwin tune: {ctrl} on {plant}", f"{data.get('optimizer')}, {data.get('evaluations')} evaluations",
                   tuple(sections), source)
 

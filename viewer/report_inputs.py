@@ -210,9 +210,25 @@ TUNE = Obj({
     "gains": GAINS, "itae": NUM0, "metrics": METRICS, "history": NUMS0, "plant": STR,
     "controller": Str(choices=CONTROLLERS), "optimizer": STR0, "evaluations": INT0, "wall_s": NUM0, "cost": NUM0,
     "message": STR0, "arm_verification": _ARM, "seed": INT0, "step_rpm": NUM0, "duration": NUM0, "dt": NUM0,
-    "analysis": ANALYSIS,
+    "analysis": ANALYSIS, "margins": ANY, "robust": Obj({"inertia_factors": NUMS0, "objective": STR0,
+                                                         "sweep": Obj({"factors": NUMS0}, values=ANY)}, null=True),
 }, required=("gains", "itae", "metrics", "history", "plant", "controller"))
 
+_FRONT = Obj({"controller": Str(choices=CONTROLLERS),
+               "points": Arr(Obj({"gains": GAINS, "objectives": Obj(values=NUM), "pm_deg": NUM0, "gm_db": NUM0,
+                                  "ms": NUM0}, required=("objectives",))),
+               "evaluations": INT0, "wall_s": NUM0, "feasible_in_population": ANY, "closest": ANY, "history": NUMS0},
+              required=("controller", "points"))
+PARETO = Obj({
+    "format": Str(choices=("tune/1",)), "mode": Str(choices=("pareto",)), "plant": STR, "seed": INT0,
+    "step_rpm": NUM0, "duration": NUM0, "dt": NUM0,
+    "pareto": Obj({"objectives": Arr(STR), "constraints": ANY, "optimizer": STR0, "budget": ANY,
+                   "inertia_factors": ANY, "fronts": Obj(values=_FRONT), "comparison": ANY},
+                  required=("objectives", "fronts")),
+}, required=("format", "mode", "plant", "pareto"))
+"""``servotwin tune --pareto --json`` (tuning.pareto): the fronts of PI and FOPI."""
+PARETO_KEY = "tune/1 pareto"
+"""The spec key of a tune/1 document with ``"mode": "pareto"``."""
 _PAPER_ROW = Obj({k: NUM for k in ("overshoot_pct", "peak_time_s", "settling_time_s")}, null=True)
 TABLE1 = Obj({
     "format": Str(choices=("table1/1",)),
@@ -250,7 +266,7 @@ DEMO = Obj({
 }, required=("format", "table"))
 
 SPECS = {"match/1": MATCH, "gap-diagnosis/1": DIAGNOSE, "tune/1": TUNE, None: TUNE, "table1/1": TABLE1,
-         "demo/1": DEMO}
+         "demo/1": DEMO, PARETO_KEY: PARETO}
 """Format -> spec (None: a single tune result without a format field)."""
 
 REQUIRED = {fmt: tuple(k for k in spec.required if k != "format") for fmt, spec in SPECS.items()}
@@ -269,4 +285,4 @@ def validate(data: Any, fmt: str | None, source: str) -> None:
                         "write it again with the servotwin command")
 
 
-__all__ = ["validate", "SPECS", "REQUIRED", "Num", "Str", "Bool", "Arr", "Obj", "ANY"]
+__all__ = ["validate", "SPECS", "REQUIRED", "PARETO_KEY", "Num", "Str", "Bool", "Arr", "Obj", "ANY"]

@@ -162,10 +162,12 @@ def test_cli_pareto_json(tmp_path, capsys):
         for pt in fr["points"]:
             assert pt["pm_deg"] >= 45 and pt["gm_db"] >= 8 and pt["ms"] <= 1.7
     assert png.stat().st_size > 1000
-    # the HTML report does not show fronts yet (issue 17 part 5): it says so, exit 2, writes nothing
-    capsys.readouterr()
-    assert main(["report", "--tune", str(out), "--out", str(tmp_path / "rep")]) == 2
-    assert "--pareto" in capsys.readouterr().err and not (tmp_path / "rep").exists()
+    # the HTML report shows both fronts (issue 17 part 5): their table and the projections figure
+    assert main(["report", "--tune", str(out), "--out", str(tmp_path / "rep")]) == 0
+    html = (tmp_path / "rep" / "index.html").read_text()
+    assert "Pareto fronts" in html and "hypervolume" in html and html.count("data:image/png") == 1
+    for name, fr in p["fronts"].items():  # each family's point count as the JSON has it
+        assert f"<td>{name}</td><td>{len(fr['points'])}</td>" in html.replace("\n", "")
 
 
 @pytest.mark.parametrize("argv, msg", [

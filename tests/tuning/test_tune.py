@@ -293,6 +293,10 @@ def test_cli_inertia_range_side_by_side(tmp_path, capsys):
     assert d["margins"]["loop"] == "speed" and d["margins"]["stable"] is True
     # the reported worst case is the largest per-factor ITAE of the FOPI (same kernel pass)
     assert max(sw["FOPI"]["itae"]) == pytest.approx(d["cost"], rel=1e-9) or d["cost"] > max(sw["FOPI"]["itae"])
+    # the HTML report shows the sweep (issue 17 part 5): one row per gain set and factor, one figure
+    assert main(["report", "--tune", str(out), "--out", str(tmp_path / "rep")]) == 0
+    html = (tmp_path / "rep" / "index.html").read_text()
+    assert "Robustness over inertia" in html and html.count("<td>FOPI</td>") == 5 and html.count("<td>PI</td>") == 5
 
 
 # ----------------------------------------------------------------------------- batch
