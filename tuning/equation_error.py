@@ -68,7 +68,10 @@ of this many consecutive blocks of rows, variance (K - 1) / K sum (b_k - mean b)
 with K - 1 degrees of freedom. Blocks of 1/8 of a log span many filter correlation lengths, so
 the blocks are ~independent for noise, and a misfit that depends on what the drive did in one
 stretch (a clamp, a limit, a speed range) moves the estimate when that stretch is left out; the
-HAC sandwich, built on the residual at one estimate, sees neither (coverage: docs/diagnosis.md)."""
+HAC sandwich, built on the residual at one estimate, sees neither (coverage: docs/diagnosis.md).
+The closed-loop replay's intervals stay the sandwich alone: its jackknife would be linearized
+(one Gauss-Newton step per block), which on a short window whose information sits in a few
+steps (the demo's cycles) is no replicate and left J "not identified" where it is pinned."""
 JACKKNIFE_MAX_LEVERAGE = 0.9
 """... where no block holds more than this share of the information in any direction [-]
 (largest eigenvalue of M^-1/2 X_k^T X_k M^-1/2, M = X^T X): deleting a block that holds nearly
@@ -188,21 +191,17 @@ def hac_intervals(x: np.ndarray, resid: np.ndarray, beta: np.ndarray, lags: int,
     return out
 
 
-def jackknife_half_widths(x: np.ndarray, resid: np.ndarray, blocks: int = JACKKNIFE_BLOCKS,
-                          period: int | None = None) -> np.ndarray:
+def jackknife_half_widths(x: np.ndarray, resid: np.ndarray, blocks: int = JACKKNIFE_BLOCKS) -> np.ndarray:
     """95 % half-widths [p] of a least-squares fit by the delete-one-block jackknife.
 
     The fit without block k moves by (X_k'^T X_k')^-1 X_k'^T r_k' (X_k', r_k': the rows
-    outside block k; exact for a linear fit at its optimum, one Gauss-Newton step for a
-    nonlinear one, ``x`` its Jacobian); variance (K - 1) / K sum (d_k - mean d)^2, Student t
+    outside block k; exact for a linear fit at its optimum); variance (K - 1) / K sum (d_k - mean d)^2, Student t
     with K - 1 degrees of freedom (:data:`JACKKNIFE_BLOCKS`).
 
     Args:
-        x: Design matrix or Jacobian [n, p].
+        x: Design matrix [n, p] (rows in time order).
         resid: Residual at the estimate [n].
         blocks: K consecutive blocks in time.
-        period: Rows per channel when several channels are stacked channel after channel
-            (the time index of a row is ``row % period``); None: one channel.
 
     Returns:
         Half-widths [p]; zeros when there are too few rows, or a block holds more than
@@ -210,10 +209,9 @@ def jackknife_half_widths(x: np.ndarray, resid: np.ndarray, blocks: int = JACKKN
         interval).
     """
     n, p = x.shape
-    m = n if period is None else int(period)
-    if m < blocks * max(4 * p, 20):
+    if n < blocks * max(4 * p, 20):
         return np.zeros(p)
-    block = np.minimum((np.arange(n) % m) * blocks // m, blocks - 1)
+    block = np.minimum(np.arange(n) * blocks // n, blocks - 1)
     xtx, xtr = x.T @ x, x.T @ resid
     try:
         w, v = linalg.eigh(xtx)

@@ -92,7 +92,7 @@ from twin.params import CascadeGains, FOPIGains, MotorParams
 from twin.plants import Plant, get_plant
 from twin.structure import S_DELAY, S_EST_COUNTS, S_FF_KE, TEXTBOOK, DriveStructure
 from tuning.equation_error import (NOT_IDENTIFIED_HALF_WIDTH, Z95, EquationErrorFit, combine, fit_equation_error,
-                                   hac_covariance, jackknife_half_widths)
+                                   hac_covariance)
 from tuning.inverse_model import fit_inverse
 from tuning.match_result import COEFF_PARAMS, UNITS, MatchResult, save_result
 from tuning.pso import pso
@@ -441,8 +441,7 @@ def _closed_loop(train: _Replay, window: _Replay, model: _Model, space: ParamSpa
     return np.exp(lsq.x), lsq.jac, history, notes
 
 
-def _log_intervals(values: np.ndarray, jac: np.ndarray, resid: np.ndarray, names: Sequence[str],
-                   n_channels: int = 1) -> dict:
+def _log_intervals(values: np.ndarray, jac: np.ndarray, resid: np.ndarray, names: Sequence[str]) -> dict:
     """95 % intervals of the replay's parameters in log coordinates: HAC sandwich (module docstring)."""
     n, p = jac.shape
     tau = n / max(effective_samples(resid), 1.0)
@@ -456,9 +455,6 @@ def _log_intervals(values: np.ndarray, jac: np.ndarray, resid: np.ndarray, names
     null = w <= 1e-12 * max(float(w.max()), 1e-300)
     cov = hac_covariance(jac, resid, lags)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    # at least the delete-one-block jackknife (linearized: one Gauss-Newton step per block;
-    # channels stacked one after the other, blocks in time): a misfit of one stretch shows there
-    sd = np.fmax(sd, jackknife_half_widths(jac, resid, period=n // n_channels) / Z95)
     sd = np.where(np.sum(vec[:, null] ** 2, axis=1) > 1e-6, np.inf, sd)
     # a half-width beyond NOT_IDENTIFIED_HALF_WIDTH of the value (on the wide side) means
     # the log does not pin the parameter: None (written as null, "not identified")
@@ -700,7 +696,7 @@ def _match_closed_loop(log, validate, params, plant, nominal, span, particles, i
                                               global_search=global_search)
     notes += more
     resid = _residuals(model, train, values[None, :])[0]
-    ci = _log_intervals(values, jac, resid, names, len(_channels(train)))
+    ci = _log_intervals(values, jac, resid, names)
     cl = dict(zip(names, (float(v) for v in values)))
     matched, ci, methods, cross, disagree = combine(names, cl, ci, ee)
     if disagree:
