@@ -371,6 +371,10 @@ class Standin:
         config: What to run.
         run_name: Name of the store run it creates.
         log: ``log(line)`` for progress lines (default: nothing).
+        server: Optional OPC UA server (:class:`twin.opcua_server.StandinServer`, started):
+            it shows every batch's newest sample and the controller state, and gain
+            updates come ONLY from its ApplyGains calls (``update_sent`` events in the
+            store are then ignored).
 
     Raises:
         StoreError: the store cannot be reached.
@@ -378,9 +382,10 @@ class Standin:
     """
 
     def __init__(self, store, config: StandinConfig | None = None, *, run_name: str = "standin",
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None, server=None) -> None:
         from twin.arm import Arm, joint4_gear_ratio, joint4_motor
 
+        self.server = server
         self.store = store
         self.cfg = config or StandinConfig()
         self.log = log or (lambda line: None)
@@ -532,6 +537,8 @@ class Standin:
 
     def _apply_updates(self, cycle: int) -> int:
         """Apply the newest unseen ``update_sent`` (at a cycle boundary); returns 1 if applied."""
+        if self.server is not None:
+            return self._apply_server_updates(cycle)
         new = self.store.events(self.run_id, after_id=self._seen_event)
         if not new:
             return 0
@@ -551,6 +558,21 @@ class Standin:
         self._event("update_applied", {"param_id": payload.get("param_id"), "cycle": cycle, "t": self.t,
                                        "gains": gains_to_json(g), "reason": payload.get("reason", "")})
         self.log(f"stand-in: gains applied at t = {self.t:.3f} s (cycle {cycle}): {gains_to_json(g)}")
+        return 1
+
+    def _apply_server_updates(self, cycle: int) -> int:
+        """The OPC UA path: record the refused ApplyGains calls, apply the newest accepted one."""
+        pending, refused = self.server.take_pending()
+        for r in refused:
+            self._event("update_refused", {**r, "cycle": cycle, "via": "opcua"})
+        if pending is None:
+            return 0
+        self._set_gains(pending.gains)
+        self._event("update_applied", {"param_id": pending.param_id, "cycle": cycle, "t": self.t,
+                                       "gains": gains_to_json(pending.gains), "via": "opcua"})
+        self.server.applied(pending, cycle)
+        self.log(f"stand-in: gains applied at t = {self.t:.3f} s (cycle {cycle}, OPC UA ApplyGains "
+                 f"{pending.param_id}): {gains_to_json(pending.gains)}")
         return 1
 
     def stop(self) -> None:
@@ -582,6 +604,8 @@ class Standin:
                 break
             t0 = self.t
             self._event("cycle_start", {"cycle": cycle, "t0": t0, "gains": gains_to_json(self.gains)})
+            if self.server is not None:
+                self.server.set_state("running", cycle)
             for k in range(steps_per_cycle):
                 if not payload_changed and self.t >= cfg.payload_change_at_s - 1e-12:
                     self._change_payload(cfg.payload_after_kg)
@@ -636,6 +660,8 @@ class Standin:
                     fill = np.nan if f[0] == "nan" else self._frozen.get(c, cols[c][0])
                     cols[c] = np.where(bad, fill, cols[c])
         self.store.append_samples(self.run_id, t, cols, "physical")
+        if self.server is not None:
+            self.server.publish({"t": float(t[-1]), **{k: float(v[-1]) for k, v in cols.items()}})
         return t.size
 
     def _pace(self, wall0: float) -> float:
