@@ -72,6 +72,7 @@ import math
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 from dataclasses import asdict
@@ -104,6 +105,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pace the stand-in to the wall clock with no lockstep barrier: the twin must keep up "
                              "(decisions land one cycle later; needs --cycles >= 8)")
     parser.add_argument("--seed", type=int, default=0, help="seed of noise, matching and tuning (default 0)")
+    parser.add_argument("--transport", choices=("store", "opcua"), default="store",
+                        help="how gains reach the stand-in: store (default) or opcua: the stand-in serves OPC UA on "
+                             "loopback (Basic256Sha256, a temporary PKI and operator), the twin sends gains only "
+                             "through ApplyGains (needs pip install -e \".[opcua]\")")
     parser.add_argument("--timeout", type=float, default=500.0, help="give up after this wall time [s] (default 500)")
 
 
@@ -118,6 +123,11 @@ def _check(args) -> None:
                              f"(re-match, update, verify): at most --cycles - 3 = {args.cycles - 3}")
     if not args.timeout > 0:
         raise ParameterError(f"--timeout = {args.timeout!r} must be > 0 [s]")
+    if getattr(args, "transport", "store") == "opcua":
+        try:
+            import asyncua  # noqa: F401
+        except ImportError:
+            raise ParameterError("--transport opcua needs the asyncua library: pip install -e \".[opcua]\"") from None
 
 
 class _Progress:
@@ -204,18 +214,36 @@ def _run_staged(args, staged: Path, names: dict, final_url: str, stage) -> tuple
         f"steps on axis 4, pick-and-place), payload 0 -> 20 kg at t = {payload_at:g} s")
     Store(url).close()  # create the schema before other processes open it
     monitor = _start_monitor(url, args.port, say) if args.monitor else None
+    opcua = getattr(args, "transport", "store") == "opcua"
+    tmp = tempfile.TemporaryDirectory(prefix="servotwin-opcua-") if opcua else None
+    machine = None
     try:
+        lb = None
+        if opcua:
+            from twin.opcua_loopback import loopback_setup
+
+            lb = loopback_setup(Path(tmp.name))
+            say(f"demo: OPC UA on loopback: the stand-in serves {lb.url} (Basic256Sha256 SignAndEncrypt, temporary "
+                f"PKI {lb.pki}, operator {lb.user!r}); gains go only through ApplyGains")
         cmd = standin_command(url, RUN_NAME, duration_s=duration, payload_change_at_s=payload_at,
-                              fast=not args.realtime, sync_timeout_s=0.0 if args.realtime else 120.0, seed=args.seed)
+                              fast=not args.realtime, sync_timeout_s=0.0 if args.realtime else 120.0, seed=args.seed,
+                              extra=lb.server_args() if lb is not None else ())
         proc = start_process(cmd, on_line=say)
+        if lb is not None:
+            from twin.opcua_loopback import connect_when_up
+
+            machine = connect_when_up(lb, 60.0, alive=lambda: proc.poll() is None)
+            say(f"demo: twin connected to {lb.url} as {lb.user!r} (SignAndEncrypt)")
         cfg = LoopConfig(match_particles=args.particles, match_iterations=args.match_iterations,
                          tune_particles=args.particles, tune_iterations=args.iterations, seed=args.seed,
                          stale_after_s=30.0)
-        loop = TwinLoop(url, RUN_NAME, cfg, log=lambda line: say(line))
+        loop = TwinLoop(url, RUN_NAME, cfg, log=lambda line: say(line), machine=machine)
         t_start = time.monotonic()
         try:
             loop.run(until=lambda lp: proc.poll() is not None and _all_done(lp), timeout_s=args.timeout)
         finally:
+            if machine is not None:
+                machine.close()
             if proc.poll() is None:
                 proc.terminate()
                 try:
@@ -230,6 +258,7 @@ def _run_staged(args, staged: Path, names: dict, final_url: str, stage) -> tuple
             stem = store.run_to_axis_log(loop.s.run_id, staged / names["log"], "physical")
             final_stem = Path(args.out) / names["log"]
             doc = demo_json(loop, store, url=final_url, wall_s=wall, payload_at=payload_at, axis_log=str(final_stem))
+            doc["transport"] = "opcua" if opcua else "store"
         finally:
             store.close()  # the store is renamed into place at the end: no connection may stay open
         say(f"demo: gap diagnosis of the stand-in's axis-4 log, t < {payload_at:g} s (before the payload change)")
@@ -243,6 +272,8 @@ def _run_staged(args, staged: Path, names: dict, final_url: str, stage) -> tuple
     finally:
         if monitor is not None:  # it has the staged store open; restarted on the final store after the commit
             _stop(monitor)
+        if tmp is not None:
+            tmp.cleanup()
     ok = all(r["available"] or r.get("verdict") in ("rejected_on_twin", "rolled_back")
              for r in doc["table"]["rows"])  # a FOPI the twin or the machine refused is an honest result
     return ok, monitor
@@ -304,7 +335,8 @@ def demo_json(loop, store, *, url: str, wall_s: float, payload_at: float, axis_l
     gap, gap_i_q, itae, metrics, gains, plant}]; ``timeline`` [{t_s (wall, from the run's
     start), kind, payload}]; ``diagnosis`` (added by :func:`run`: the ``gap-diagnosis/1``
     of the axis-4 log before the payload change, :func:`diagnose_stationary`, plus
-    ``stretch_s`` [t0, t1]). Non-finite numbers are null.
+    ``stretch_s`` [t0, t1]); ``transport`` (added by :func:`run`: ``store`` or ``opcua``,
+    how the gains reached the stand-in). Non-finite numbers are null.
     """
     from twin.jsonio import clean_json
     from tuning.table1 import PAPER_TABLE1

@@ -42,7 +42,14 @@ of samples between ``cycle_start`` and ``cycle_end``):
    the step), predicted ITAE at least ``min_predicted_improvement`` below the running
    gains' -> ``verified_on_twin``; else ``rejected`` (never sent).
 7. **Send**: a ``gains`` parameter set + ``update_sent`` {param_id, gains, kind, reason}.
-   The controller applies it at its next cycle boundary (``update_applied``).
+   The controller applies it at its next cycle boundary (``update_applied``). With a
+   machine link (``machine``, :class:`twin.opcua_client.OpcuaLink`) the gains go ONLY
+   through its ``ApplyGains`` method (OPC UA); ``update_sent`` then records the call
+   (``via`` "opcua", ``accepted``, the server's ``status``); a refused or failed call
+   leaves nothing pending (the running gains stay). The link's slow-state subscription
+   (controller state, running gains) is kept in :attr:`TwinLoop.machine_state` and its
+   GainsApplied / GainsRefused events are recorded as ``machine_event``. Samples and
+   cycle events still come through the store: OPC UA does not carry servo-rate data.
 
 Faults: no new samples for ``stale_after_s`` -> ``source_stale`` (wait; a newer run with
 the same name is taken as the restarted source: ``source_restarted``; samples again ->
@@ -276,11 +283,18 @@ class TwinLoop:
         config: Loop settings.
         log: ``log(line)`` for progress lines (default: print).
         on_event: Optional ``on_event(kind, payload)`` called after every stored event.
+        machine: Optional machine link (:class:`twin.opcua_client.OpcuaLink`, connected):
+            gains are sent only through its ``apply_gains``; its ``follow()`` subscription
+            is started here.
     """
 
     def __init__(self, store, run_name: str = "standin", config: LoopConfig | None = None, *,
                  log: Callable[[str], None] | None = None,
-                 on_event: Callable[[str, dict], None] | None = None) -> None:
+                 on_event: Callable[[str, dict], None] | None = None, machine=None) -> None:
+        self.machine = machine
+        self.machine_state: dict = {}
+        if machine is not None:
+            machine.follow()
         self.url = store if isinstance(store, str) else None
         self.store = None if isinstance(store, str) else store
         self.run_name = run_name
@@ -345,6 +359,7 @@ class TwinLoop:
             if run is None:
                 return 0
             self._attach(run)
+        self._machine_events()
         events = self.store.events(self.s.run_id)
         ends = {int(e["payload"]["cycle"]): e["payload"] for e in events if e["kind"] == "cycle_end"}
         starts = {int(e["payload"]["cycle"]): e["payload"] for e in events if e["kind"] == "cycle_start"}
@@ -378,6 +393,23 @@ class TwinLoop:
         if todo:  # time spent deciding is not the source's silence
             self.s.last_sample_wall = time.monotonic()
         return len(todo)
+
+    def _machine_events(self) -> None:
+        """Record the machine link's gain events; copy its slow state."""
+        if self.machine is None:
+            return
+        self.machine_state = dict(self.machine.state)
+        for kind, payload in self.machine.drain():
+            self._event("machine_event", {"kind": kind, **payload})
+            self.log(f"twin: machine: {payload.get('Message', kind)}")
+
+    def finished(self) -> bool:
+        """True when the followed run reported ``standin_stopped`` and every one of its cycles was processed."""
+        if self.s.run_id is None:
+            return False
+        evs = self.store.events(self.s.run_id, kinds=("cycle_end", "standin_stopped"))
+        ends = [int(e["payload"]["cycle"]) for e in evs if e["kind"] == "cycle_end"]
+        return any(e["kind"] == "standin_stopped" for e in evs) and (not ends or self.s.done_cycles >= max(ends))
 
     def run(self, *, until: Callable[[TwinLoop], bool] | None = None, timeout_s: float = math.inf) -> None:
         """Poll until ``until(self)`` is true or ``timeout_s`` [s] passed; store failures are retried.
@@ -680,9 +712,22 @@ class TwinLoop:
         s = self.s
         values = gains_to_json(gains)
         pid = self.store.save_params(s.run_id, "gains", values, produced_by="tuning.loop", notes=reason)
-        self._event("update_sent", {"param_id": pid, "gains": values, "kind": kind, "reason": reason,
-                                    "after_cycle": cycle, "rollback": rollback,
-                                    "predicted": predicted or {}})
+        sent = {"param_id": pid, "gains": values, "kind": kind, "reason": reason, "after_cycle": cycle,
+                "rollback": rollback, "predicted": predicted or {}}
+        if self.machine is not None:
+            from twin.opcua_client import OpcuaError
+
+            try:
+                accepted, status = self.machine.apply_gains(pid, gains)
+            except OpcuaError as exc:
+                accepted, status = False, f"call failed: {exc}"
+            self._event("update_sent", {**sent, "via": "opcua", "accepted": accepted, "status": status})
+            if not accepted:
+                self.log(f"twin: ApplyGains {pid} not accepted ({status}); the running gains stay")
+                return pid
+            self.log(f"twin: ApplyGains {pid}: {status}")
+        else:
+            self._event("update_sent", sent)
         s.pending = _Pending(pid, gains, kind, reason, cycle, reference_itae, reference_overshoot, rollback)
         self.log(f"twin: update sent ({reason}): {values}")
         return pid

@@ -65,7 +65,17 @@ class OpcuaLink:
 
     # -- lifecycle ----------------------------------------------------------------------
     def connect(self) -> "OpcuaLink":
-        """Open the session. Raises OpcuaError with the server's reason when refused."""
+        """Open the session. Raises OpcuaError with the server's reason when refused.
+
+        asyncua's own log (tracebacks of a closed connection, revised intervals) is muted
+        to CRITICAL unless the application configured the ``asyncua`` logger: the link
+        reports failures itself, as OpcuaError / refused calls.
+        """
+        import logging
+
+        lg = logging.getLogger("asyncua")
+        if lg.level == logging.NOTSET:
+            lg.setLevel(logging.CRITICAL)
         ready = threading.Event()
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._run_loop, args=(ready,), name="opcua-client", daemon=True)
@@ -193,6 +203,33 @@ class OpcuaLink:
                 await sub.subscribe_events(self.axis4, types)
             return sub
         return self._call(go())
+
+    #: the slow state the twin follows (:meth:`follow`)
+    SLOW_STATE = ("ControllerState", "Cycle", "ParameterSetId", "GainsKind", "KpI", "KiI", "LambdaI", "KpS", "KiS",
+                  "LambdaS", "LastUpdateStatus")
+
+    def follow(self, publishing_ms: float = 50.0) -> None:
+        """Subscribe to :attr:`SLOW_STATE` and the gain events; :attr:`state` then holds the newest
+        values, :meth:`drain` returns what happened since the last call."""
+        self.state: dict = {}
+        self._queue: list[tuple[str, dict]] = []
+        lock = self._lock = threading.Lock()
+
+        def on_change(name, value):
+            with lock:
+                self.state[name] = value
+
+        def on_event(kind, payload):
+            with lock:
+                self._queue.append((kind, payload))
+
+        self.subscribe(self.SLOW_STATE, on_change, publishing_ms=publishing_ms, on_event=on_event)
+
+    def drain(self) -> list[tuple[str, dict]]:
+        """The gain events (``("applied" | "refused", {ParameterSetId, Cycle, Reason, Message})``) since the last call."""
+        with self._lock:
+            out, self._queue = self._queue, []
+        return out
 
     # -- the one write ------------------------------------------------------------------
     def apply_gains(self, param_id: int, gains: CascadeGains) -> tuple[bool, str]:

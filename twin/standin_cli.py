@@ -4,12 +4,17 @@ It publishes the axis-4 samples of the MuJoCo arm into the store at the fieldbus
 and applies controller updates (``update_sent`` events) at cycle boundaries. The twin
 (``tuning.loop``) talks to it only through the store. Progress lines go to stdout;
 at the end one line with the achieved rate and worst lag.
+
+``--opcua URL --pki DIR [--users FILE] [--insecure-read-only]`` also serves the stand-in
+as an OPC UA server (:mod:`twin.opcua_server`, needs ``pip install -e ".[opcua]"``);
+gain updates then come only from its ApplyGains method, never from the store.
 """
 
 from __future__ import annotations
 
 import argparse
 import signal
+from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,6 +41,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="wait up to S seconds for the twin's twin_sync at each cycle boundary (0: off)")
     parser.add_argument("--no-effects", action="store_true", help="switch the unmodelled drive effects off")
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    ua = parser.add_argument_group("OPC UA server (optional extra: pip install -e \".[opcua]\")")
+    ua.add_argument("--opcua", metavar="URL", default=None,
+                    help="serve the stand-in on this endpoint, e.g. opc.tcp://127.0.0.1:4840/servotwin; gains then "
+                         "come only from its ApplyGains method")
+    ua.add_argument("--pki", type=Path, default=None, metavar="DIR",
+                    help="server certificate folder (own/cert.der + own/key.pem created on first start; "
+                         "DIR/trusted/ holds the trusted client certificates)")
+    ua.add_argument("--users", type=Path, default=None, metavar="FILE",
+                    help="users file (servotwin opcua-user add); without it the server is read-only")
+    ua.add_argument("--insecure-read-only", action="store_true",
+                    help="also offer an unencrypted None endpoint; the server is then read-only (no ApplyGains)")
+
+
+def _check_opcua(args) -> None:
+    from twin.errors import ParameterError
+
+    if args.opcua is None:
+        for opt, v in (("--pki", args.pki), ("--users", args.users), ("--insecure-read-only", args.insecure_read_only)):
+            if v:
+                raise ParameterError(f"{opt} needs --opcua URL (the OPC UA endpoint to serve)")
+        return
+    if not args.opcua.startswith("opc.tcp://"):
+        raise ParameterError(f"--opcua {args.opcua!r} must be an opc.tcp:// URL, e.g. opc.tcp://127.0.0.1:4840/servotwin")
+    if args.pki is None:
+        raise ParameterError("--opcua needs --pki DIR (where the server certificate is created and "
+                             "DIR/trusted/ lists the client certificates it trusts)")
+    if args.pki.exists() and not args.pki.is_dir():
+        raise ParameterError(f"--pki {args.pki} is a file; name a folder (created when absent)")
+    if args.users is not None:
+        from twin.opcua_users import read_users
+
+        read_users(args.users)
+    try:
+        import asyncua  # noqa: F401
+    except ImportError:
+        raise ParameterError("--opcua needs the asyncua library: pip install -e \".[opcua]\"") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,14 +84,23 @@ def run(args: argparse.Namespace) -> int:
     from twin.standin import Program, Standin, StandinConfig
     from twin.store import Store
 
+    _check_opcua(args)
+
     cfg = StandinConfig(duration_s=args.duration, rate_hz=args.rate, batch=args.batch, realtime=args.realtime,
                         speed=args.speed, payload_kg=args.payload, payload_change_at_s=args.payload_change_at,
                         payload_after_kg=args.payload_after, program=Program(step_rpm=args.step_rpm),
                         effects=() if args.no_effects else StandinConfig().effects, r_drift_per_s=args.r_drift,
                         sync_timeout_s=args.sync_timeout, seed=args.seed)
     store = Store(args.db)
+    server = None
+    say = lambda line: print(line, flush=True)  # noqa: E731
     try:
-        standin = Standin(store, cfg, run_name=args.run_name, log=lambda line: print(line, flush=True))
+        if args.opcua is not None:
+            from twin.opcua_server import StandinServer
+
+            server = StandinServer(args.opcua, args.pki, args.users, insecure_read_only=args.insecure_read_only,
+                                   gains=cfg.gains, log=say).start()
+        standin = Standin(store, cfg, run_name=args.run_name, log=say, server=server)
         previous = signal.signal(signal.SIGTERM, lambda *_: standin.stop())
         try:
             print(f"stand-in: run {standin.run_id} ({args.run_name}) on {store.url}, "
@@ -59,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
         finally:
             signal.signal(signal.SIGTERM, previous)
     finally:
+        if server is not None:
+            server.stop()
         store.close()
     print(f"stand-in: done: {stats.samples} samples in {stats.wall_s:.2f} s wall, achieved {stats.rate_hz:.0f} "
           f"samples/s, worst lag {1e3 * stats.max_lag_s:.1f} ms, {stats.updates} update(s) applied", flush=True)
