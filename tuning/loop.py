@@ -405,9 +405,12 @@ class TwinLoop:
 
     def finished(self) -> bool:
         """True when the followed run reported ``standin_stopped`` and every one of its cycles was processed."""
-        if self.s.run_id is None:
+        if self.s.run_id is None or self.store is None:
             return False
-        evs = self.store.events(self.s.run_id, kinds=("cycle_end", "standin_stopped"))
+        try:
+            evs = self.store.events(self.s.run_id, kinds=("cycle_end", "standin_stopped"))
+        except StoreError:
+            return False
         ends = [int(e["payload"]["cycle"]) for e in evs if e["kind"] == "cycle_end"]
         return any(e["kind"] == "standin_stopped" for e in evs) and (not ends or self.s.done_cycles >= max(ends))
 

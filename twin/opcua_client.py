@@ -83,6 +83,10 @@ class OpcuaLink:
         ready.wait()
         try:
             self._call(self._connect(), self.timeout_s + 5.0)
+        except OpcuaError as exc:
+            self._stop_loop()
+            raise OpcuaError(f"{exc} (cannot open the session: check that the server runs there, that its trust "
+                             "list holds --cert, and the user and password)") from None
         except BaseException:
             self._stop_loop()
             raise

@@ -341,3 +341,23 @@ def test_demo_over_opcua_sends_every_update_through_apply_gains(tmp_path, capsys
     assert {p["param_id"] for p in applied} <= {p["ParameterSetId"] for p in machine if p["kind"] == "applied"}
     assert any(e["kind"] == "verified_on_physical" for e in ev)  # the same gate as over the store
     assert "gains go only through ApplyGains" in capsys.readouterr().out
+
+
+def test_twin_source_options_are_checked_and_a_refused_link_is_one_line(tmp_path, capsys, monkeypatch):
+    import io
+
+    lb = loopback_setup(tmp_path)
+    db = f"sqlite:///{tmp_path / 't.sqlite'}"
+    nobody = f"opc.tcp://127.0.0.1:{free_port()}/servotwin"  # no server listens there
+    cases = ((["--cert", str(lb.cert)], "--cert needs --source"),
+             (["--source", lb.url], "--source needs --cert and --key"),
+             (["--source", "http://x", "--cert", str(lb.cert), "--key", str(lb.key)], "must be an opc.tcp:// URL"),
+             (["--source", lb.url, "--cert", str(tmp_path / "none.der"), "--key", str(lb.key)], "is not a file"),
+             (["--source", nobody, "--cert", str(lb.cert), "--key", str(lb.key), "--user", "twin",
+               "--password-stdin"], "OPC UA " + nobody))
+    for extra, msg in cases:
+        monkeypatch.setattr(sys, "stdin", io.StringIO("pw\n"))
+        capsys.readouterr()
+        assert main(["twin", "--db", db, "--timeout", "1", *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0], err
