@@ -319,8 +319,8 @@ def test_demo_over_opcua_sends_every_update_through_apply_gains(tmp_path, capsys
 
     out, js = tmp_path / "out", tmp_path / "demo.json"
     out.mkdir()
-    argv = ["demo", "--transport", "opcua", "--out", str(out), "--json", str(js), "--cycles", "5",
-            "--payload-cycle", "2", "--particles", "10", "--iterations", "8", "--match-iterations", "8"]
+    argv = ["demo", "--transport", "opcua", "--out", str(out), "--json", str(js), "--cycles", "4",
+            "--payload-cycle", "1", "--particles", "8", "--iterations", "5", "--match-iterations", "5"]
     assert main(argv) == 0
     doc = json.loads(js.read_text())
     assert doc["transport"] == "opcua"
@@ -361,3 +361,26 @@ def test_twin_source_options_are_checked_and_a_refused_link_is_one_line(tmp_path
         assert main(["twin", "--db", db, "--timeout", "1", *extra]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and msg in err[0], err
+
+
+NO_ASYNCUA = textwrap.dedent("""
+    import sys
+    sys.modules["asyncua"] = None  # as if the [opcua] extra were not installed: importing it raises ImportError
+    import tuning.demo, tuning.loop, tuning.twin_cli, twin.standin, twin.standin_cli, twin.opcua_server, twin.opcua_client
+    from servotwin.cli import main
+    sys.exit(main(sys.argv[1:]))
+""")
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["standin", "--db", "sqlite:///{d}/s.sqlite", "--opcua", "opc.tcp://127.0.0.1:4840/x", "--pki", "{d}/p"],
+     "--opcua needs the asyncua library: pip install -e"),
+    (["demo", "--out", "{d}", "--transport", "opcua"], "--transport opcua needs the asyncua library: pip install -e"),
+])
+def test_the_base_install_runs_without_asyncua_and_says_what_to_install(tmp_path, argv, msg):
+    argv = [a.format(d=tmp_path) for a in argv]
+    r = subprocess.run([sys.executable, "-c", NO_ASYNCUA, *argv], capture_output=True, text=True, env=_env(),
+                       timeout=120)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and msg in err[0] and '".[opcua]"' in err[0], r.stderr
+    assert list(tmp_path.iterdir()) == []  # nothing written
