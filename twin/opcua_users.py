@@ -2,7 +2,7 @@
 
 File format (``--users FILE``), one table per user::
 
-    [users.alice]
+    [users."alice"]
     role = "operator"                       # "reader" | "operator"
     hash = "scrypt$16384$8$1$<salt b64>$<key b64>"
 
@@ -98,7 +98,7 @@ def format_users(users: dict[str, UserEntry]) -> str:
     lines = ["# servotwin OPC UA users: scrypt password hashes and roles (reader | operator).",
              "# Written by 'servotwin opcua-user add'; the passwords are not stored.", ""]
     for u in users.values():
-        lines += [f"[users.{u.name}]", f'role = "{u.role}"', f'hash = "{u.hash}"', ""]
+        lines += [f'[users."{u.name}"]', f'role = "{u.role}"', f'hash = "{u.hash}"', ""]
     return "\n".join(lines)
 
 
