@@ -7,7 +7,9 @@ the stem) or, with ``--db``, a stored run (its id or name). ``--db`` alone follo
 newest run in the store live (the store must exist: the monitor never creates one).
 Ctrl-C or SIGTERM stops it cleanly (the port is freed). Port in use -> a one-line message
 and exit status 2. A ``--host`` reachable from other machines prints a warning on stderr
-naming the addresses it listens on.
+naming the addresses it listens on. ``--source opc.tcp://... --cert --key --user`` (with
+``--db`` and ``--allow-update``): "Send gains" goes only through the machine's OPC UA
+``ApplyGains`` method (``docs/connect.md``); the samples still come from the store.
 """
 
 from __future__ import annotations
@@ -50,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "a third of the triangles, edges within a pixel; 0: the model's full meshes)")
     parser.add_argument("--environment-map", action="store_true",
                         help="light the arm with an HDRI environment map (nicer, slow without a GPU)")
+    from twin.opcua_options import add_link_arguments
+
+    add_link_arguments(parser, "'Send gains' goes only through its ApplyGains method (with --db and --allow-update)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,7 +65,18 @@ def run(args: argparse.Namespace) -> int:
                            rate_hz=args.rate, scene_rate_hz=args.scene_rate, window_s=args.window,
                            pixel_ratio=args.pixel_ratio or None, min_fps=args.min_fps, environment_map=args.environment_map,
                            mesh_tolerance_m=args.mesh_tolerance / 1000.0 or None)
-    monitor = build_monitor(config, replay=args.replay, db=args.db)
+    from twin.errors import ParameterError
+    from twin.opcua_options import link_from_args
+
+    if getattr(args, "source", None) is not None and not args.db:
+        raise ParameterError("--source needs --db URL (the samples the monitor shows come from the store)")
+    machine = link_from_args(args) if hasattr(args, "source") else None
+    try:
+        monitor = build_monitor(config, replay=args.replay, db=args.db, machine=machine)
+    except BaseException:
+        if machine is not None:
+            machine.close()
+        raise
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -77,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
             pass
     finally:
         monitor.stop()
+        if machine is not None:
+            machine.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     print("servotwin monitor: stopped", file=sys.stderr, flush=True)

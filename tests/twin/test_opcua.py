@@ -251,6 +251,17 @@ def test_password_hashes_are_salted_scrypt_and_verify():
     assert authenticate(users, "u", None) is None and authenticate(users, None, "correct horse") is None
 
 
+def test_the_users_file_round_trips_names_with_dots(tmp_path):
+    f = tmp_path / "u.toml"
+    users = {"cell.op": UserEntry("cell.op", "operator", hash_password("pw-12345")),
+             "bob": UserEntry("bob", "reader", hash_password("pw-67890"))}
+    f.write_text(format_users(users), encoding="utf-8")
+    assert read_users(f) == users  # "cell.op" stays one user, not a nested table
+    f.write_text('[users.eve]\nrole = "admin"\nhash = "scrypt$x"\n', encoding="utf-8")
+    with pytest.raises(ValueError, match="user 'eve' needs role = one of reader, operator"):
+        read_users(f)
+
+
 def test_gain_limits_and_the_gains_array():
     assert GainLimits().problem(INIT_GAINS) is None
     assert "lambda_s = 1.9" in GainLimits().problem(CascadeGains.from_list([7, 1800, 1.0, 0.02, 0.6, 1.9], "fopi"))
@@ -384,3 +395,28 @@ def test_the_base_install_runs_without_asyncua_and_says_what_to_install(tmp_path
     err = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(err) == 1 and msg in err[0] and '".[opcua]"' in err[0], r.stderr
     assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_the_monitors_send_gains_goes_only_through_apply_gains(tmp_path):
+    from twin.errors import DataError
+    from viewer.monitor.actions import ActionState, send_action
+
+    lb = loopback_setup(tmp_path)
+    srv = StandinServer(lb.url, lb.pki, lb.users, gains=INIT_GAINS).start()
+    store = Store(f"sqlite:///{tmp_path / 'm.sqlite'}")
+    try:
+        run = store.create_run("m", "live")
+        with connect_when_up(lb, 30.0) as link:
+            good = CascadeGains.from_list([7.0, 1800.0, 0.02, 0.7], "pi")
+            msg = send_action(store, ActionState(gains=good, run_id=run), link)(lambda *a: None)
+            assert "ApplyGains" in msg and "accepted" in msg
+            pending, _ = srv.take_pending()
+            assert pending.gains == good and pending.param_id == store.events(run)[-1]["payload"]["param_id"]
+            with pytest.raises(DataError, match="not accepted by the machine: BadOutOfRange"):
+                send_action(store, ActionState(gains=CascadeGains.from_list([500.0, 1800.0, 0.02, 0.7], "pi"),
+                                               run_id=run), link)(lambda *a: None)
+        sent = [e["payload"] for e in store.events(run, kinds=("update_sent",))]
+        assert [(p["via"], p["accepted"]) for p in sent] == [("opcua", True), ("opcua", False)]
+    finally:
+        store.close()
+        srv.stop()

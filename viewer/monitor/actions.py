@@ -145,8 +145,9 @@ def tune_action(*, store=None, state: ActionState):
     return action
 
 
-def send_action(store, state: ActionState):
-    """"Send gains": the twin loop's update protocol (a ``gains`` parameter set + ``update_sent``)."""
+def send_action(store, state: ActionState, machine=None):
+    """"Send gains": the twin loop's update protocol (a ``gains`` parameter set + ``update_sent``); with a
+    machine link (:class:`twin.opcua_client.OpcuaLink`) the gains go only through its ApplyGains method."""
 
     def action(progress) -> str:
         from twin.errors import DataError
@@ -159,8 +160,16 @@ def send_action(store, state: ActionState):
         values = gains_to_json(state.gains)
         pid = store.save_params(state.run_id, "gains", values, produced_by="servotwin monitor (send)",
                                 notes="sent by a person from the monitor")  # fmt: skip
-        store.log_event(state.run_id, "update_sent", {"param_id": pid, "gains": values, "kind": state.gains.kind,
-                                                      "reason": "manual (monitor)", "rollback": False})  # fmt: skip
+        sent = {"param_id": pid, "gains": values, "kind": state.gains.kind, "reason": "manual (monitor)",
+                "rollback": False}
+        if machine is not None:
+            accepted, status = machine.apply_gains(pid, state.gains)
+            store.log_event(state.run_id, "update_sent", {**sent, "via": "opcua", "accepted": accepted, "status": status})
+            progress(1.0)
+            if not accepted:
+                raise DataError(f"ApplyGains {pid} not accepted by the machine: {status}")
+            return f"parameter set {pid} sent by OPC UA ApplyGains: {status}"
+        store.log_event(state.run_id, "update_sent", sent)
         progress(1.0)
         return f"sent as parameter set {pid} (event update_sent on run {state.run_id})"
 
@@ -168,10 +177,12 @@ def send_action(store, state: ActionState):
 
 
 
-def monitor_actions(recording: Recording, log=None, *, store=None, state: ActionState) -> dict[str, Callable]:
+def monitor_actions(recording: Recording, log=None, *, store=None, state: ActionState,
+                    machine=None) -> dict[str, Callable]:
     """The actions of a monitor on ``recording`` (``log``: the axis log it replays, if any):
-    matching and tuning always, sending gains with a store on a live run."""
+    matching and tuning always, sending gains with a store on a live run (through ``machine``'s
+    ApplyGains when given)."""
     out = {"match": match_action(recording, log, store=store, state=state), "tune": tune_action(store=store, state=state)}
     if store is not None and recording.live:
-        out["send"] = send_action(store, state)
+        out["send"] = send_action(store, state, machine)
     return out

@@ -11,13 +11,15 @@ from viewer.monitor.sources import DemoArmSimulation, StoreFollower, recording_f
 WARM_START_S = 5.0  # simulated before serving, so the built-in simulation's plots open full
 
 
-def build_monitor(config: MonitorConfig, *, replay: str | None = None, db: str | None = None, urdf=None) -> Monitor:
+def build_monitor(config: MonitorConfig, *, replay: str | None = None, db: str | None = None, urdf=None,
+                  machine=None) -> Monitor:
     """The monitor the CLI serves: a replay, the store's newest run live, or the built-in simulation.
 
     Args:
         config: Serving options.
         replay: An axis log (NAME.csv / NAME.json / stem), or with ``db`` a run id or name.
         db: Store URL or SQLite path.
+        machine: Optional machine link (:class:`twin.opcua_client.OpcuaLink`): "Send gains" calls its ApplyGains.
         urdf: Arm URDF (default ``models.load_urdf()``).
 
     Raises:
@@ -32,7 +34,7 @@ def build_monitor(config: MonitorConfig, *, replay: str | None = None, db: str |
     state = ActionState()
 
     def actions(recording: Recording, log=None) -> dict:
-        return monitor_actions(recording, log, store=store, state=state)
+        return monitor_actions(recording, log, store=store, state=state, machine=machine)
 
     if replay is not None:
         stem = Path(replay)
