@@ -160,29 +160,44 @@ def _call(task: tuple) -> tuple[str, dict]:
     return kind, fn(*args)
 
 
-def run_tasks(tasks: list[tuple], jobs: int, quiet: bool = False) -> dict[str, list[dict]]:
-    """Run ``(kind, args)`` tasks in ``jobs`` processes with a progress bar; results by kind."""
+def run_tasks(tasks: list[tuple], jobs: int, quiet: bool = False, partial: str | None = None) -> dict[str, list[dict]]:
+    """Run ``(kind, args)`` tasks in ``jobs`` processes; results by kind.
+
+    Progress: a bar on a terminal, else a line on stderr at every 5 % (a long run in the
+    background shows where it is). ``partial``: each finished result is appended to this JSON
+    lines file as it comes (``{"kind", "result"}``), so a run that dies keeps what it did."""
     from tuning.progress import ProgressBar
 
     out: dict[str, list[dict]] = {"own": [], "zoo": [], "match": [], "real": []}
     bar = ProgressBar(len(tasks), "eval sources", quiet=quiet, leave=True)
+    plain = not quiet and not sys.stderr.isatty()
+    step, t0 = max(1, len(tasks) // 20), time.perf_counter()
+    sink = open(partial, "a", encoding="utf-8") if partial else None
+
+    def done(kind: str, res: dict) -> None:
+        out[kind].append(res)
+        bar.update()
+        if sink is not None:
+            sink.write(json.dumps({"kind": kind, "result": res}, default=str) + "\n")
+            sink.flush()
+        n = sum(len(v) for v in out.values())
+        if plain and (n % step == 0 or n == len(tasks)):
+            print(f"eval sources: {n}/{len(tasks)} done, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     try:
         if jobs <= 1:
             for t in tasks:
-                kind, res = _call(t)
-                out[kind].append(res)
-                bar.update()
+                done(*_call(t))
         else:
             from concurrent.futures import ProcessPoolExecutor, as_completed
 
             with ProcessPoolExecutor(jobs) as pool:
                 futs = [pool.submit(_call, t) for t in tasks]
                 for f in as_completed(futs):
-                    kind, res = f.result()
-                    out[kind].append(res)
-                    bar.update()
+                    done(*f.result())
     finally:
         bar.close()
+        if sink is not None:
+            sink.close()
     return out
 
 
@@ -406,6 +421,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--labels", default=",".join(LABELS), help="drivezoo labels (default all)")
     ap.add_argument("--no-real", action="store_true", help="skip EMPS and KUKA")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--partial", default=None, help="append each finished result to this JSON lines file as it comes")
     a = ap.parse_args(argv)
     if a.none_per_label is None:
         a.none_per_label = a.per_label
@@ -432,7 +448,7 @@ def main(argv=None) -> dict:
         zoo_dir = Path(tmp.name)
     try:
         answers = zoo_answers(zoo_dir, a)
-        res = run_tasks(build_tasks(a, zoo_dir, answers), a.jobs, a.quiet)
+        res = run_tasks(build_tasks(a, zoo_dir, answers), a.jobs, a.quiet, a.partial)
     finally:
         if tmp is not None:
             tmp.cleanup()

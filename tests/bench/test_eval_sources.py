@@ -111,3 +111,21 @@ def test_two_drivezoo_logs_end_to_end(tmp_path, capsys, drivezoo):
     none_log = next(o for o in doc["zoo_logs"] if not o["truth_effects"])
     if not {"u_q", "i_q"} & set(none_log["dropped_columns"]):  # matched by both methods
         assert set(saved["match"]) == {"auto", "inverse"} and saved["match"]["auto"]["n"] == 1
+
+
+def test_run_tasks_keeps_each_result_as_it_comes_and_reports_progress(tmp_path, monkeypatch, capsys):
+    import bench.eval_sources as es
+
+    def fake(task):  # one finished job; the third one dies, as a crashed worker would
+        kind, (name,) = task
+        if name == "c":
+            raise RuntimeError("worker died")
+        return kind, {"name": name}
+    monkeypatch.setattr(es, "_call", fake)
+    part = tmp_path / "partial.jsonl"
+    with pytest.raises(RuntimeError):
+        es.run_tasks([("zoo", ("a",)), ("own", ("b",)), ("zoo", ("c",))], jobs=1, partial=str(part))
+    lines = [json.loads(x) for x in part.read_text().splitlines()]
+    assert lines == [{"kind": "zoo", "result": {"name": "a"}}, {"kind": "own", "result": {"name": "b"}}]
+    # stderr is no terminal under pytest: a plain line per finished step (every 5 %, here each)
+    assert "eval sources: 2/3 done" in capsys.readouterr().err
