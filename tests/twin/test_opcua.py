@@ -223,7 +223,11 @@ def test_without_users_or_with_insecure_read_only_there_is_no_apply_gains(tmp_pa
         from asyncua.sync import Client
 
         c = Client(lb2.url)
-        modes = {(e.SecurityPolicyUri.split("#")[-1], e.SecurityMode.name) for e in c.connect_and_get_server_endpoints()}
+        try:
+            modes = {(e.SecurityPolicyUri.split("#")[-1], e.SecurityMode.name)
+                     for e in c.connect_and_get_server_endpoints()}
+        finally:
+            c.tloop.stop()  # the sync client's own loop thread (not a daemon: it would keep pytest from exiting)
         assert modes == {("None", "None_"), ("Basic256Sha256", "Sign"), ("Basic256Sha256", "SignAndEncrypt")}
         assert srv.method_enabled is False and "ApplyGains" not in srv.nodes and ua  # users given, still no method
     finally:
@@ -234,7 +238,10 @@ def test_the_secure_server_offers_only_basic256sha256_endpoints(cell):
     from asyncua.sync import Client
 
     c = Client(cell["lb"].url)
-    eps = c.connect_and_get_server_endpoints()
+    try:
+        eps = c.connect_and_get_server_endpoints()
+    finally:
+        c.tloop.stop()  # the sync client's own loop thread (not a daemon: it would keep pytest from exiting)
     assert {(e.SecurityPolicyUri.split("#")[-1], e.SecurityMode.name) for e in eps} == {
         ("Basic256Sha256", "Sign"), ("Basic256Sha256", "SignAndEncrypt")}
     assert all(t.TokenType.name == "UserName" for e in eps for t in e.UserIdentityTokens)  # no anonymous token
