@@ -185,3 +185,17 @@ def test_cli_bad_input_exit_2_one_line_no_file(argv, msg, tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and not out.exists()
     assert len(err.strip().splitlines()) == 1 and msg in err
+
+
+@pytest.mark.parametrize("pareto, field", [
+    ({"objectives": ["overshoot"]}, "fronts"),  # no fronts
+    ({"objectives": ["overshoot"], "fronts": {"pi": {"controller": "pi",
+                                                     "points": [{"objectives": {"overshoot": "big"}}]}}}, "overshoot"),
+])
+def test_report_of_a_malformed_pareto_json_exits_2_and_writes_nothing(tmp_path, capsys, pareto, field):
+    src = tmp_path / "p.json"
+    src.write_text(json.dumps({"format": "tune/1", "mode": "pareto", "plant": "paper", "pareto": pareto}))
+    assert main(["report", "--tune", str(src), "--out", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and field in err[0] and str(src) in err[0]
+    assert not (tmp_path / "rep").exists()
